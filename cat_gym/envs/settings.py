@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+from cat_gym.presets import PRESETS
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
 from cat_gym.world.towns import TOWN_NAMES
 from cat_gym.world.weather import WEATHER_NAMES, split_weather
@@ -32,6 +33,12 @@ class EnvSettings:
     pixels_per_meter: float = 5.0
     camera_size: tuple[int, int] = (480, 270)
     """Camera image (width, height), pixels (student observations)."""
+    camera_rig: dict | None = None
+    """Overrides of the default rig: yaws_deg (left, front, right), fov_deg, x_m, y_m, z_m, pitch_deg."""
+    camera_threads: int = 1
+    """Threads that render the three cameras (2: the side cameras on a second thread)."""
+    preset: str | None = None
+    """paper or cpu: sets camera_size, bev_size and pixels_per_meter unless given."""
     num_vehicles: int | None = None
     """Override the traffic level's number of background vehicles."""
     num_pedestrians: int | None = None
@@ -82,6 +89,16 @@ def _check(name: str, value, settings: dict) -> object:
         if not ok:
             bad("(width, height), integers in [16, 2048]")
         value = (int(value[0]), int(value[1]))
+    elif name == "camera_rig":
+        from cat_gym.sensors.camera import check_rig
+
+        value = None if value is None else check_rig(value)
+    elif name == "camera_threads":
+        if isinstance(value, bool) or value not in (1, 2, 3):
+            bad("1, 2 or 3")
+    elif name == "preset":
+        if value is not None and value not in PRESETS:
+            bad(f"None or one of {tuple(PRESETS)}")
     elif name in ("num_vehicles", "num_pedestrians"):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2000):
             bad("None or an integer in [0, 2000]")
@@ -111,4 +128,8 @@ def parse_settings(kwargs: dict, cls: type = EnvSettings) -> EnvSettings:
     if unknown:
         raise ValueError(f"unknown setting(s) {', '.join(unknown)}; valid settings: {', '.join(valid)}")
     values = {k: _check(k, v, kwargs) for k, v in kwargs.items()}
+    preset = values.get("preset")
+    if preset is not None:
+        for key, value in PRESETS[preset].items():
+            values.setdefault(key, value)
     return cls(**values)

@@ -17,8 +17,11 @@ from gymnasium import spaces
 from cat_gym.criteria.route_scorer import RouteScorer
 from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.settings import EnvSettings, parse_settings
+from cat_gym.presets import bev_ego_offset_px
 from cat_gym.sensors.bev import BevRenderer
+from cat_gym.sensors.camera import CAMERA_NAMES, Camera, CameraRenderer, make_rig
 from cat_gym.sensors.colorize import colorize_bev
+from cat_gym.sensors.weather_look import weather_look
 from cat_gym.world.geometry import world_to_ego
 from cat_gym.world.routes import GoalPlanner, Route, RouteTracker, training_route
 from cat_gym.world.state import DT_S
@@ -47,6 +50,9 @@ class CatUrbanEnv(gym.Env):
         self.world: World | None = None
         self.route: Route | None = None
         self._renderers: dict[tuple[str, str], BevRenderer] = {}
+        self._cameras_renderer: CameraRenderer | None = None
+        self._rig = make_rig(self.settings.camera_size, self.settings.camera_rig)
+        self.weather = self.settings.weather
         self._needs_reset = True
         self.reset_profile()
 
@@ -67,8 +73,32 @@ class CatUrbanEnv(gym.Env):
         key = (self.world.town.name, channels)
         if key not in self._renderers:
             s = self.settings
-            self._renderers[key] = BevRenderer(self.world.town, size_px=s.bev_size, pixels_per_meter=s.pixels_per_meter, channels=channels)
+            self._renderers[key] = BevRenderer(self.world.town, size_px=s.bev_size, pixels_per_meter=s.pixels_per_meter,
+                                               ego_offset_px=bev_ego_offset_px(s.bev_size), channels=channels)
         return self._renderers[key]
+
+    def _camera_renderer(self) -> CameraRenderer:
+        """The camera renderer of the current town (built on first use, kept per town)."""
+        town = self.world.town
+        if self._cameras_renderer is None or self._cameras_renderer.town is not town:
+            if self._cameras_renderer is not None:
+                self._cameras_renderer.close()
+            s = self.settings
+            self._cameras_renderer = CameraRenderer(town, size=s.camera_size, weather=self.weather, rig=s.camera_rig, threads=s.camera_threads)
+        return self._cameras_renderer
+
+    @property
+    def cameras(self) -> tuple[Camera, ...]:
+        """The camera rig (left, front, right): ``name``, ``intrinsics`` (3x3 K),
+        ``extrinsics`` (4x4 ego -> camera; camera x right, y down, z forward) and
+        ``project(points_ego)``. Available before ``reset``."""
+        return self._rig
+
+    def _render_cameras(self) -> dict[str, np.ndarray]:
+        t0 = time.perf_counter()
+        images = self._camera_renderer().render(self.world.history)
+        self.profile["cameras"] += time.perf_counter() - t0
+        return images
 
     def _route_ahead(self) -> np.ndarray:
         i = self.tracker.index
@@ -87,9 +117,10 @@ class CatUrbanEnv(gym.Env):
         route index) and ``town`` to override the settings for this episode only."""
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"route", "town"}
+        unknown = set(options) - {"route", "town", "weather"}
         if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options: route, town")
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options: route, town, weather")
+        self.set_weather(options.get("weather", self.settings.weather))
         s = self.settings
         rng = self.np_random
         route = options.get("route", s.route)
@@ -133,6 +164,14 @@ class CatUrbanEnv(gym.Env):
         self._needs_reset = False
         self._last_control = {"throttle": 0.0, "steer": 0.0, "brake": 0.0}
         return self._observation(), self._info()
+
+    def set_weather(self, name: str) -> None:
+        """Change the weather x daylight (cameras only) from the next observation on;
+        ValueError lists the valid names."""
+        weather_look(name)  # validates
+        self.weather = name
+        if self._cameras_renderer is not None:
+            self._cameras_renderer.set_weather(name)
 
     def _update_goal(self) -> None:
         ego = self.world.ego
@@ -189,7 +228,7 @@ class CatUrbanEnv(gym.Env):
 
     def score_record(self, status: str | None = None, repetition: int = 0) -> dict:
         """The leaderboard score record of the route so far (``status`` overrides)."""
-        return self.scorer.record(self.route_name, self.world.town.name, self.settings.weather, repetition, status)
+        return self.scorer.record(self.route_name, self.world.town.name, self.weather, repetition, status)
 
     def _info(self) -> dict[str, Any]:
         return {
@@ -204,7 +243,29 @@ class CatUrbanEnv(gym.Env):
         }
 
     def render(self):
+        """``rgb_array``: the colour BEV (teacher); the student ids put the three camera
+        views side by side above it."""
         if self.render_mode != "rgb_array" or self.world is None:
             return None
-        bev = self._bev_renderer("full").render(list(self.world.history), self._route_ahead())
-        return colorize_bev(bev)
+        bev = colorize_bev(self._bev_renderer("full").render(list(self.world.history), self._route_ahead()))
+        if not self.renders_cameras:
+            return bev
+        images = self._last_images if self._last_images is not None else self._render_cameras()
+        strip = np.concatenate([images[name].transpose(1, 2, 0) for name in CAMERA_NAMES], axis=1)
+        scale = max(1, int(min(strip.shape[1] // 3, 2 * strip.shape[0]) // bev.shape[0]))
+        bev = np.repeat(np.repeat(bev, scale, axis=0), scale, axis=1)
+        canvas = np.zeros((strip.shape[0] + bev.shape[0], max(strip.shape[1], bev.shape[1]), 3), np.uint8)
+        canvas[: strip.shape[0], : strip.shape[1]] = strip
+        left = (canvas.shape[1] - bev.shape[1]) // 2
+        canvas[strip.shape[0]:, left : left + bev.shape[1]] = bev
+        return canvas
+
+    renders_cameras = False
+    """Whether observations (and ``render``) include the cameras; set by the student ids."""
+    _last_images: dict | None = None
+
+    def close(self):
+        if self._cameras_renderer is not None:
+            self._cameras_renderer.close()
+            self._cameras_renderer = None
+        super().close()
