@@ -57,8 +57,15 @@ class RouteScorer:
         self.static_radius = 0.5 * np.hypot(sb[:, 3], sb[:, 4]) if len(sb) else np.zeros(0)
         self.static_xy = np.ascontiguousarray(sb[:, :2]) if len(sb) else np.zeros((0, 2))
 
-    def update(self, world, tracker: RouteTracker, prev_front: np.ndarray, prev_xy: np.ndarray) -> list[Infraction]:
-        """Judge the tick that just happened; returns its new infraction records."""
+    def update(self, world, tracker: RouteTracker, prev_front: np.ndarray, prev_xy: np.ndarray,
+               other_vehicles: tuple[np.ndarray, np.ndarray] | None = None) -> list[Infraction]:
+        """Judge the tick that just happened; returns its new infraction records.
+
+        ``world`` is a ``World`` (its ego 0) or an ``EgoView`` of one ego.
+        ``other_vehicles``: ids (K,) and boxes (K, 5) ``[x, y, yaw, length, width]`` of
+        vehicles beside the background traffic that the ego can hit (the other egos of
+        a multi-agent world); a hit is a ``vehicle`` infraction.
+        """
         t = world.t
         ego = world.ego
         xy = ego[:2].copy()
@@ -69,14 +76,24 @@ class RouteScorer:
         d = 2 * PEDESTRIAN_RADIUS_M
         if len(self._ped_extra) != pd.count:
             self._ped_extra = np.full(pd.count, d)
-        if any_within(x, y, self.ego_radius, tr.xy, tr.half_diagonal, pd.xy, self._ped_extra, self.static_xy, self.static_radius):
+        near_o = None
+        if other_vehicles is not None and len(other_vehicles[0]):
+            o_ids, o_boxes = other_vehicles
+            near_o = within(x, y, self.ego_radius, np.ascontiguousarray(o_boxes[:, :2]), 0.5 * np.hypot(o_boxes[:, 3], o_boxes[:, 4]))
+            near_o = near_o if len(near_o) else None
+        if near_o is not None or any_within(x, y, self.ego_radius, tr.xy, tr.half_diagonal, pd.xy, self._ped_extra, self.static_xy, self.static_radius):
             near_v = within(x, y, self.ego_radius, tr.xy, tr.half_diagonal)
             near_p = within(x, y, self.ego_radius, pd.xy, self._ped_extra)
             near_s = within(x, y, self.ego_radius, self.static_xy, self.static_radius)
+            v_ids = tr.id[near_v]
             vc = box_corners(tr.x[near_v], tr.y[near_v], tr.yaw[near_v], tr.length[near_v], tr.width[near_v])
+            if near_o is not None:
+                ob = o_boxes[near_o]
+                v_ids = np.concatenate([v_ids, o_ids[near_o].astype(v_ids.dtype)])
+                vc = np.concatenate([vc.reshape(-1, 4, 2), box_corners(ob[:, 0], ob[:, 1], ob[:, 2], ob[:, 3], ob[:, 4])])
             pc = box_corners(pd.xy[near_p, 0], pd.xy[near_p, 1], pd.yaw[near_p], d, d)
             sc = world.static_corners[near_s]
-            new += self.collision.update(t, world.ego_corners(), xy, tr.id[near_v], vc, pd.id[near_p], pc, near_s, sc)
+            new += self.collision.update(t, world.ego_corners(), xy, v_ids, vc, pd.id[near_p], pc, near_s, sc)
         else:
             self.collision.collided_this_tick = False
         red = self.red_light.update(t, prev_front, world.ego_front(), ego[2], world.lights.state)

@@ -25,6 +25,12 @@ VEHICLE_OFFSET_M, PEDESTRIAN_OFFSET_M, LIGHT_OFFSET_M = 8.0, 6.0, 5.0
 
 
 class RoachReward:
+    """Roach's reward of one ego.
+
+    ``env`` provides ``world`` (a ``World``, or an ``EgoView`` of one ego of a
+    multi-agent world), ``route``, ``tracker`` and ``scorer`` of that ego.
+    """
+
     def __init__(self, env, desired_speed_mps: float = 6.0):
         self.env = env
         self.v_max = desired_speed_mps
@@ -39,12 +45,16 @@ class RoachReward:
         """Route indices where the route leaves a lane that ends at a stop line (sorted)."""
         self.stop_light = lights[keep]
 
-    def hazard_distances(self) -> tuple[float, float, float]:
+    def hazard_distances(self, other_vehicle_xy: np.ndarray | None = None) -> tuple[float, float, float]:
         """Distances (m) to the nearest vehicle and pedestrian in the ego's corridor and to
-        the next red or yellow stop line on the route (inf when none)."""
+        the next red or yellow stop line on the route (inf when none).
+
+        ``other_vehicle_xy`` (K, 2): vehicles beside the background traffic (other egos)."""
         w = self.env.world
         x, y, yaw = (float(v) for v in w.ego[:3])
         d_vehicle = corridor_distance(x, y, yaw, w.traffic.xy, 2.5, HAZARD_RANGE_M)
+        if other_vehicle_xy is not None and len(other_vehicle_xy):
+            d_vehicle = min(d_vehicle, corridor_distance(x, y, yaw, np.ascontiguousarray(other_vehicle_xy, dtype=np.float64), 2.5, HAZARD_RANGE_M))
         d_ped = corridor_distance(x, y, yaw, w.pedestrians.xy, 3.0, HAZARD_RANGE_M)
         d_light = np.inf
         k = bisect.bisect_right(self.stop_index, self.env.tracker.index)
@@ -54,18 +64,20 @@ class RoachReward:
                 d_light = dist
         return d_vehicle, d_ped, d_light
 
-    def desired_speed(self) -> float:
-        d_v, d_p, d_l = self.hazard_distances()
+    def desired_speed(self, other_vehicle_xy: np.ndarray | None = None) -> float:
+        d_v, d_p, d_l = self.hazard_distances(other_vehicle_xy)
         v = self.v_max
         for d, offset in ((d_v, VEHICLE_OFFSET_M), (d_p, PEDESTRIAN_OFFSET_M), (d_l, LIGHT_OFFSET_M)):
             if d < np.inf:
                 v = min(v, self.v_max * min(max(d - offset, 0.0), 5.0) / 5.0)
         return v
 
-    def __call__(self, steer: float, prev_steer: float, terminated: bool, infraction_end: str | None) -> float:
+    def __call__(self, steer: float, prev_steer: float, terminated: bool, infraction_end: str | None,
+                 other_vehicle_xy: np.ndarray | None = None) -> float:
+        """The reward of the tick that just happened; ``other_vehicle_xy`` as in ``hazard_distances``."""
         speed = float(self.env.world.ego[3])
         tracker = self.env.tracker
-        r_speed = 1.0 - abs(speed - self.desired_speed()) / self.v_max
+        r_speed = 1.0 - abs(speed - self.desired_speed(other_vehicle_xy)) / self.v_max
         r_position = -abs(tracker.lateral_m) / 2.0
         r_rotation = -abs(tracker.heading_error_rad)
         r_action = -0.1 if abs(steer - prev_steer) > 0.01 else 0.0

@@ -4,16 +4,21 @@ Every vehicle rides a lane of the town at arc length ``s`` and picks, at random,
 the successor lane it will take next (its own route, one lane ahead). A tick is
 a handful of vectorised operations:
 
-* leaders: all vehicles (and the ego, when it is on a lane) sorted by
+* leaders: all vehicles (and the egos that are on a lane) sorted by
   ``(lane, s)``; the leader of a vehicle is the next entry on its lane, or the
   first one on its next lane (and the one after a connector);
 * stop points: red and yellow lights at the end of the lane, and yielding before
   a junction connector that crosses an occupied one;
-* obstacles in a forward box: the ego and pedestrians on the road;
+* obstacles in a forward box: the egos and pedestrians on the road;
 * IDM longitudinal control (own parameters, see REFERENCE.md for highway-env's),
   then motion along the lane polylines;
 * lane changes on multi-lane roads when the neighbour lane has clearly more room
   and a safe gap behind.
+
+The egos (one in the single-agent envs, several in ``CatUrbanMulti-v0``) enter as
+arrays: ``egos`` (E, 6) ``[x, y, yaw, speed, length, width]`` with their lane
+positions ``ego_lanes`` (E,) (-1 off every lane) and ``ego_s`` (E,), so one
+compiled tick serves any number of them.
 """
 
 from __future__ import annotations
@@ -127,7 +132,10 @@ class BackgroundTraffic:
     # ------------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, count: int | None, keep_clear_xy: np.ndarray | None = None, keep_clear_m: float = 15.0, first_id: int = 1) -> None:
         """Place ``count`` vehicles on the town's spawn points (None: on every free one;
-        beyond their number, more are placed between spawn points)."""
+        beyond their number, more are placed between spawn points).
+
+        ``keep_clear_xy`` (2,) or (K, 2): points (the egos' starts) that no vehicle is
+        placed within ``keep_clear_m`` of."""
         t = self.town
         lanes, ss = t.spawn_lane.astype(np.int64), t.spawn_s.copy()
         if count is not None and count > len(lanes):  # extra slots half-way between spawn points
@@ -137,7 +145,11 @@ class BackgroundTraffic:
             ss = np.concatenate([ss, extra_s[ok]])
         if keep_clear_xy is not None and len(lanes):
             pts = self._points(lanes, ss)[0]
-            far = np.linalg.norm(pts - keep_clear_xy, axis=1) > keep_clear_m
+            keep = np.asarray(keep_clear_xy, dtype=np.float64)
+            if keep.ndim == 1:
+                far = np.linalg.norm(pts - keep, axis=1) > keep_clear_m
+            else:
+                far = np.linalg.norm(pts[:, None, :] - keep[None], axis=2).min(axis=1, initial=np.inf) > keep_clear_m
             lanes, ss = lanes[far], ss[far]
         if count is None:
             count = len(lanes)
@@ -188,12 +200,14 @@ class BackgroundTraffic:
         self.x, self.y = xy[:, 0], xy[:, 1]
 
     # ------------------------------------------------------------------------------------
-    def step(self, rng: np.random.Generator, light_state: np.ndarray, ego: np.ndarray, ego_lane: int, ego_s: float,
+    def step(self, rng: np.random.Generator, light_state: np.ndarray, egos: np.ndarray, ego_lanes: np.ndarray, ego_s: np.ndarray,
              obstacle_xy: np.ndarray, dt_s: float = DT_S) -> None:
         """Advance one tick.
 
-        ``ego`` is ``[x, y, yaw, speed, length, width]``; ``ego_lane``/``ego_s`` its lane
-        position (-1 when off every lane). ``obstacle_xy`` (K, 2): pedestrians on the road.
+        ``egos`` (E, 6) float64 ``[x, y, yaw, speed, length, width]`` of the egos every
+        vehicle reacts to (leaders in lane order, obstacles in its forward box);
+        ``ego_lanes`` (E,) int64 and ``ego_s`` (E,) float64 their lane positions (lane -1
+        when off every lane). ``obstacle_xy`` (K, 2): pedestrians on the road.
         """
         n = self.count
         if n == 0:
@@ -202,7 +216,7 @@ class BackgroundTraffic:
         # lane changes decided on the gaps of the last tick, then one compiled tick
         self._tick += 1
         if self._tick % LANE_CHANGE_EVERY == 0:
-            self._lane_changes(rng, self._gap, ego_lane, ego_s)
+            self._lane_changes(rng, self._gap, ego_lanes, ego_s)
         rnd = rng.random(n)
         light_state = light_state if len(light_state) else np.zeros(1, dtype=np.uint8)
         xy, yaw, yaw_rate, pose = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 3))
@@ -211,17 +225,17 @@ class BackgroundTraffic:
             self.xy, self.yaw, rnd, self.lateral,
             t.lane_length_m, t.lane_light, self.is_connector, t.lane_conflicts, self.lane_max_speed, t.lane_successors,
             self.num_successors, t.lane_start, t.lane_num_points, t.lane_step_m, t.lane_points, t.lane_point_yaw,
-            light_state, ego, ego_lane, ego_s, obstacle_xy, self._idm, dt_s, LANE_CHANGE_LATERAL_MPS * dt_s, xy, yaw, yaw_rate, pose,
+            light_state, egos, ego_lanes, ego_s, obstacle_xy, self._idm, dt_s, LANE_CHANGE_LATERAL_MPS * dt_s, xy, yaw, yaw_rate, pose,
         )
         # new arrays every tick: snapshots may keep references to the old ones
         self.xy, self.yaw, self.yaw_rate, self.pose = xy, yaw, yaw_rate, pose
         self.x, self.y = xy[:, 0], xy[:, 1]
 
-    def _lane_changes(self, rng: np.random.Generator, gap: np.ndarray, ego_lane: int, ego_s: float) -> None:
+    def _lane_changes(self, rng: np.random.Generator, gap: np.ndarray, ego_lanes: np.ndarray, ego_s: np.ndarray) -> None:
         t = self.town
         _lane_change_kernel(self.lane, self.s, self.speed, self.length, self.lateral, self.kind, self.next_lane, gap,
                             rng.random((self.count, 3)), self.is_connector, t.lane_length_m, t.lane_left, t.lane_right,
-                            t.lane_width_m, t.lane_successors, self.num_successors, int(ego_lane), float(ego_s),
+                            t.lane_width_m, t.lane_successors, self.num_successors, ego_lanes, ego_s,
                             LANE_CHANGE_PROBABILITY, VEHICLE_BICYCLE)
 
 
@@ -236,17 +250,26 @@ def _pick_successor(successors, num_succ, lane, u):
 
 @numba.njit(cache=True)
 def _lane_order(lane, s, ego_lane, ego_s):
-    """All vehicles (and the ego, last, when it is on a lane) sorted by (lane, s):
-    the order and the sorted keys ``lane * 1e5 + s``."""
+    """All vehicles, then the egos that are on a lane, sorted by (lane, s): the order,
+    the sorted keys ``lane * 1e5 + s`` and ``ego_of``, the ego behind each entry
+    ``n + m`` of the order (``n`` vehicles)."""
     n = lane.shape[0]
-    total = n + (1 if ego_lane >= 0 else 0)
-    key = np.empty(total)
+    m = 0
+    for k in range(ego_lane.shape[0]):
+        if ego_lane[k] >= 0:
+            m += 1
+    key = np.empty(n + m)
+    ego_of = np.empty(m, dtype=np.int64)
     for i in range(n):
         key[i] = lane[i] * _KEY + s[i]
-    if ego_lane >= 0:
-        key[n] = ego_lane * _KEY + ego_s
+    m = 0
+    for k in range(ego_lane.shape[0]):
+        if ego_lane[k] >= 0:
+            key[n + m] = ego_lane[k] * _KEY + ego_s[k]
+            ego_of[m] = k
+            m += 1
     order = np.argsort(key)
-    return order, key[order]
+    return order, key[order], ego_of
 
 
 @numba.njit(cache=True)
@@ -255,7 +278,7 @@ def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, gap, r
     """Lane changes on multi-lane roads (in place): a vehicle held up (gap < 25 m) moves to a
     neighbour lane with at least 8 m more room ahead and a safe gap behind."""
     n = lane.shape[0]
-    order, sorted_key = _lane_order(lane, s, ego_lane, ego_s)
+    order, sorted_key, ego_of = _lane_order(lane, s, ego_lane, ego_s)
     total = order.shape[0]
     for i in range(n):
         if rnd[i, 0] >= probability or is_conn[lane[i]] or lateral[i] != 0.0 or kind[i] == bicycle:
@@ -272,14 +295,14 @@ def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, gap, r
         ahead, behind, back_v = np.inf, np.inf, 0.0
         if pos < total:
             j = order[pos]
-            lj = lane[j] if j < n else ego_lane
+            lj = lane[j] if j < n else ego_lane[ego_of[j - n]]
             if lj == target:
-                ahead = (s[j] if j < n else ego_s) - s_t - length[i]
+                ahead = (s[j] if j < n else ego_s[ego_of[j - n]]) - s_t - length[i]
         if pos > 0:
             j = order[pos - 1]
-            lj = lane[j] if j < n else ego_lane
+            lj = lane[j] if j < n else ego_lane[ego_of[j - n]]
             if lj == target:
-                behind = s_t - (s[j] if j < n else ego_s) - length[i]
+                behind = s_t - (s[j] if j < n else ego_s[ego_of[j - n]]) - length[i]
                 back_v = speed[j] if j < n else 0.0
         if ahead > min(gap[i], 1e6) + 8.0 and ahead > 8.0 and behind > 6.0 + 1.2 * back_v:
             lane[i] = target
@@ -297,17 +320,19 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
 
     Updates ``lane, s, speed, next_lane, wait_s`` in place, writes the new poses into
     ``xy_out, yaw_out, yaw_rate_out`` and returns the gap (m) to what each vehicle
-    followed (inf when free). ``idm`` = [a_max, b_comf, b_max, s0, time_gap, delta]."""
+    followed (inf when free). ``idm`` = [a_max, b_comf, b_max, s0, time_gap, delta];
+    ``ego`` (E, 6) with ``ego_lane``, ``ego_s`` (E,) as in ``BackgroundTraffic.step``."""
     a_max, b_comf, b_max, s0, time_gap, delta = idm[0], idm[1], idm[2], idm[3], idm[4], idm[5]
     inv_2sqrt_ab = 1.0 / (2.0 * math.sqrt(a_max * b_comf))
     n = lane.shape[0]
     num_lanes = lane_len.shape[0]
-    order, _ = _lane_order(lane, s, ego_lane, ego_s)
+    num_egos = ego.shape[0]
+    order, _, ego_of = _lane_order(lane, s, ego_lane, ego_s)
     total = order.shape[0]
     sorted_lane = np.empty(total, dtype=np.int64)
     for r in range(total):
         i = order[r]
-        sorted_lane[r] = lane[i] if i < n else ego_lane
+        sorted_lane[r] = lane[i] if i < n else ego_lane[ego_of[i - n]]
     nxt_same = -np.ones(total, dtype=np.int64)
     first_on = -np.ones(num_lanes, dtype=np.int64)
     occupancy = np.zeros(num_lanes, dtype=np.int64)
@@ -330,8 +355,9 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 gap = s[j] - s[i] - 0.5 * (length[j] + length[i])
                 lead_v = speed[j]
             else:
-                gap = ego_s - s[i] - 0.5 * (ego[4] + length[i])
-                lead_v = ego[3]
+                e = ego_of[j - n]
+                gap = ego_s[e] - s[i] - 0.5 * (ego[e, 4] + length[i])
+                lead_v = ego[e, 3]
         else:
             nl = next_lane[i]
             extra = rem
@@ -344,8 +370,9 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                         gap = extra + s[f] - 0.5 * (length[f] + length[i])
                         lead_v = speed[f]
                     else:
-                        gap = extra + ego_s - 0.5 * (ego[4] + length[i])
-                        lead_v = ego[3]
+                        e = ego_of[f - n]
+                        gap = extra + ego_s[e] - 0.5 * (ego[e, 4] + length[i])
+                        lead_v = ego[e, 3]
                     break
                 if not is_conn[nl]:
                     break
@@ -374,15 +401,15 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             if g < gap:
                 gap = g
                 lead_v = 0.0
-        # obstacles in a forward box: the ego and pedestrians on the road
+        # obstacles in a forward box: the egos and pedestrians on the road
         reach = 8.0 + 2.0 * speed[i]
         have_dir = False
         c_, s_ = 1.0, 0.0
-        for k in range(obstacles.shape[0] + 1):
-            if k == 0:
-                ox, oy, hw, hl = ego[0], ego[1], 0.5 * ego[5], 0.5 * ego[4]
+        for k in range(num_egos + obstacles.shape[0]):
+            if k < num_egos:
+                ox, oy, hw, hl = ego[k, 0], ego[k, 1], 0.5 * ego[k, 5], 0.5 * ego[k, 4]
             else:
-                ox, oy, hw, hl = obstacles[k - 1, 0], obstacles[k - 1, 1], 0.9, 0.9
+                ox, oy, hw, hl = obstacles[k - num_egos, 0], obstacles[k - num_egos, 1], 0.9, 0.9
             dx = ox - xy[i, 0]
             dy = oy - xy[i, 1]
             if dx * dx + dy * dy >= reach * reach:
