@@ -7,6 +7,9 @@ Reported, all measured in the same process:
   and BEV rendering;
 * steps/s of highway-env's ``intersection-v0`` with ``policy_frequency=15`` (one
   simulation tick per step, the unit of ours), and the ratio;
+* steps/s of ``CatUrban-Student-v0`` (same scene, three cameras) at the paper
+  size (3 x 480x270) and the ``cpu`` preset (3 x 160x90), split into simulation
+  (world + criteria), BEV and cameras;
 * step time against the number of actors (vehicles + pedestrians);
 * reset time after the first reset, and the process's resident memory.
 """
@@ -53,8 +56,8 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def time_cat_env(steps: int, **settings) -> dict:
-    env = gym.make("CatUrban-Teacher-v0", **settings)
+def time_cat_env(steps: int, env_id: str = "CatUrban-Teacher-v0", **settings) -> dict:
+    env = gym.make(env_id, **settings)
     agent = RouteFollower()
     env.reset(seed=0)
     for _ in range(WARMUP_STEPS):  # untimed: first calls load compiled kernels and warm caches
@@ -160,6 +163,17 @@ def run_bench(cfg: BenchConfig) -> dict:
     split = ", ".join(f"{k} {v:.0f} us" for k, v in cat["split_us"].items())
     print(f"  CatUrban-Teacher-v0 {cfg.town} dense ({cat['num_vehicles']} vehicles, {cat['num_pedestrians']} pedestrians), full BEV: "
           f"{cat['steps_per_s']:.0f} steps/s ({cat['step_us']:.0f} us/step: {split})")
+    student = []
+    for preset in ("paper", "cpu"):
+        r = time_cat_env(max(cfg.steps // 4, 200), "CatUrban-Student-v0", town=cfg.town, traffic="dense", preset=preset)
+        sp = r["split_us"]
+        row = {"preset": preset, "camera_size": list(cat_gym_presets()[preset]["camera_size"]), **r,
+               "simulation_us": sp["world"] + sp["criteria"], "bev_us": sp["bev"], "cameras_us": sp["cameras"]}
+        student.append(row)
+        w, h = row["camera_size"]
+        print(f"  CatUrban-Student-v0 {cfg.town} dense, 3 x {w}x{h} ({preset}): {r['steps_per_s']:.0f} steps/s "
+              f"({r['step_us']:.0f} us/step: simulation {row['simulation_us']:.0f}, BEV {row['bev_us']:.0f}, cameras {row['cameras_us']:.0f} us)")
+    results["student"] = student
     hw = time_highway(cfg.steps)
     results["highway_intersection"] = hw
     print(f"  highway-env intersection-v0, policy_frequency=15 (~{hw['mean_vehicles']:.0f} vehicles): {hw['steps_per_s']:.0f} steps/s")
@@ -187,6 +201,12 @@ def run_bench(cfg: BenchConfig) -> dict:
         path.write_text(json.dumps(results, indent=2))
         print(f"  written to {path}")
     return results
+
+
+def cat_gym_presets() -> dict:
+    from cat_gym.presets import PRESETS
+
+    return PRESETS
 
 
 def _cpu_count() -> int:

@@ -209,7 +209,7 @@ def test_renderer_is_a_pure_function_of_the_scene(town):
     ego_xy, yaw = _open_road_pose(town)
     snap = _snapshot(ego_xy, yaw, [(*_to_world(ego_xy, yaw, 10.0, 1.0), yaw, 4.5, 1.9, 2)], [(*_to_world(ego_xy, yaw, 9.0, -5.0), 0.0)], town=town, t=3.0)
     a = CameraRenderer(town, SMALL, "SoftRainDawn").render([snap])
-    b_renderer = CameraRenderer(town, SMALL, "ClearNoon", threads=2)
+    b_renderer = CameraRenderer(town, SMALL, "ClearNoon")
     b_renderer.render([_snapshot(town=town)])
     b_renderer.set_weather("SoftRainDawn")
     b = b_renderer.render([snap])

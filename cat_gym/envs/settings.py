@@ -35,8 +35,6 @@ class EnvSettings:
     """Camera image (width, height), pixels (student observations)."""
     camera_rig: dict | None = None
     """Overrides of the default rig: yaws_deg (left, front, right), fov_deg, x_m, y_m, z_m, pitch_deg."""
-    camera_threads: int = 1
-    """Threads that render the three cameras (2: the side cameras on a second thread)."""
     preset: str | None = None
     """paper or cpu: sets camera_size, bev_size and pixels_per_meter unless given."""
     num_vehicles: int | None = None
@@ -93,9 +91,6 @@ def _check(name: str, value, settings: dict) -> object:
         from cat_gym.sensors.camera import check_rig
 
         value = None if value is None else check_rig(value)
-    elif name == "camera_threads":
-        if isinstance(value, bool) or value not in (1, 2, 3):
-            bad("1, 2 or 3")
     elif name == "preset":
         if value is not None and value not in PRESETS:
             bad(f"None or one of {tuple(PRESETS)}")

@@ -49,7 +49,7 @@ class CatUrbanStudentEnv(CatUrbanEnv):
     weather x daylight names, e.g. ``ClearNoon``, ``HardRainSunset``; see
     ``cat_gym.WEATHER_NAMES``), ``camera_size`` ((width, height)), ``camera_rig``
     (dict overriding ``yaws_deg``, ``fov_deg``, ``x_m``, ``y_m``, ``z_m``,
-    ``pitch_deg``), ``camera_threads`` (1 to 3), ``preset`` (``paper``: 480 x 270;
+    ``pitch_deg``), ``preset`` (``paper``: 480 x 270;
     ``cpu``: 160 x 90 images, a 96 px BEV). Unknown keys or values raise
     ``ValueError`` listing the valid ones. ``reset(options={"weather": name})`` or
     ``env.unwrapped.set_weather(name)`` change the weather.

@@ -84,7 +84,7 @@ class CatUrbanEnv(gym.Env):
             if self._cameras_renderer is not None:
                 self._cameras_renderer.close()
             s = self.settings
-            self._cameras_renderer = CameraRenderer(town, size=s.camera_size, weather=self.weather, rig=s.camera_rig, threads=s.camera_threads)
+            self._cameras_renderer = CameraRenderer(town, size=s.camera_size, weather=self.weather, rig=s.camera_rig)
         return self._cameras_renderer
 
     @property

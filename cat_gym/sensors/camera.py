@@ -36,7 +36,6 @@ live env produced.
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -47,15 +46,9 @@ from numba import njit
 from cat_gym.sensors.town_texture import town_texture
 from cat_gym.sensors.weather_look import WeatherLook, weather_look
 from cat_gym.world.state import (
-    LIGHT_GREEN,
-    LIGHT_RED,
-    LIGHT_YELLOW,
     STATIC_BUILDING,
     STATIC_PARKED_CAR,
     STATIC_POLE,
-    VEHICLE_BICYCLE,
-    VEHICLE_TRUCK,
-    VEHICLE_VAN,
     Snapshot,
     TownMap,
 )
@@ -791,11 +784,9 @@ class CameraRenderer:
 
     ``render(history)`` draws ``history[-1]`` (a ``Snapshot``) seen from its ego and
     returns ``{"rgb_left", "rgb_front", "rgb_right"}``, each ``(3, H, W)`` uint8.
-    ``threads=2`` renders the side cameras on a second thread (the images are the
-    same; only the wall time changes).
     """
 
-    def __init__(self, town: TownMap, size: tuple[int, int] = (480, 270), weather: str = "ClearNoon", rig: Mapping | None = None, threads: int = 1):
+    def __init__(self, town: TownMap, size: tuple[int, int] = (480, 270), weather: str = "ClearNoon", rig: Mapping | None = None):
         self.town = town
         self.size = (int(size[0]), int(size[1]))
         self.cameras = make_rig(self.size, rig)
@@ -806,10 +797,6 @@ class CameraRenderer:
         w, h = self.size
         self._work = [np.empty((h, w, 3), np.uint8) for _ in self.cameras]
         self._zbuf = [np.empty(w * h, np.float32) for _ in self.cameras]
-        if threads not in (1, 2, 3):
-            raise ValueError(f"threads={threads!r} is invalid: expected 1, 2 or 3")
-        self.threads = int(threads)
-        self._pool = ThreadPoolExecutor(max_workers=threads - 1, thread_name_prefix="cat-gym-camera") if threads > 1 else None
         self._rotations = [np.ascontiguousarray(c.rotation) for c in self.cameras]
         # per camera, for culling in the ego frame: position, heading, tan and sec of
         # the half field of view (horizontal, widened by the pitch), focal length, height
@@ -901,15 +888,7 @@ class CameraRenderer:
         s0 = float(tex.meta[0, 3])
         ego_to_tex = np.array([[s0 * ec, -s0 * es, s0 * (ex - tex.x0) - 0.5], [-s0 * es, -s0 * ec, s0 * (tex.y_top - ey) - 0.5], [0.0, 0.0, 1.0]])
         frame = (count, ego_to_tex, sun_ego, headlights, tick)
-        if self._pool is None:
-            images = [self._render_camera(ci, frame) for ci in range(len(self.cameras))]
-        else:
-            # the front camera here, the side cameras on the worker thread(s): the kernels
-            # and OpenCV release the GIL
-            others = [self._pool.submit(self._render_camera, ci, frame) for ci in (0, 2)]
-            front = self._render_camera(1, frame)
-            images = [others[0].result(), front, others[1].result()]
-        return {cam.name: image for cam, image in zip(self.cameras, images)}
+        return {cam.name: self._render_camera(ci, frame) for ci, cam in enumerate(self.cameras)}
 
     def _render_camera(self, ci: int, frame: tuple) -> np.ndarray:
         count, ego_to_tex, sun_ego, headlights, tick = frame
@@ -939,20 +918,7 @@ class CameraRenderer:
         return image
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        state["_pool"] = None
-        state["_threads"] = self.threads
-        return state
-
-    def __setstate__(self, state):
-        threads = state.pop("_threads", 1)
-        self.__dict__.update(state)
-        self._pool = ThreadPoolExecutor(max_workers=threads - 1, thread_name_prefix="cat-gym-camera") if threads > 1 else None
+        """Nothing to release (kept for symmetry with the envs' ``close``)."""
 
 
 _EGO_RGB = np.array([232.0, 232.0, 236.0])
