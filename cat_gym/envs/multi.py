@@ -17,7 +17,7 @@ from pettingzoo import ParallelEnv
 from cat_gym.criteria.route_scorer import RouteScorer
 from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.settings import EnvSettings, parse_settings
-from cat_gym.envs.urban import PEDESTRIANS, REGULAR_VEHICLE_FRACTION, TRAINING_ROUTES_PER_TOWN, CatUrbanEnv
+from cat_gym.envs.urban import PEDESTRIANS, REGULAR_VEHICLE_FRACTION, TRAINING_ROUTES_PER_TOWN, check_action
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
 from cat_gym.sensors.colorize import colorize_bev
 from cat_gym.world.geometry import world_to_ego
@@ -65,8 +65,8 @@ class MultiEnvSettings(EnvSettings):
 
 def _check_action(action: Any) -> tuple[float, float]:
     """``(steer, acceleration)`` clipped to [-1, 1]; ValueError for a wrong shape, NaN or inf
-    (the single-agent envs' rule, ``CatUrbanEnv._check_action``, which reads no env state)."""
-    return CatUrbanEnv._check_action(None, action)
+    (the single-agent envs' rule, ``urban.check_action``)."""
+    return check_action(action)
 
 
 @dataclass

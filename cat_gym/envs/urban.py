@@ -34,6 +34,23 @@ TRAINING_ROUTES_PER_TOWN = 400
 """Routes drawn when no route is set: training routes 0..399 of the town (8 x 400 = 3,200)."""
 
 
+def check_action(action) -> tuple[float, float]:
+    """``(steer, acceleration)`` clipped to [-1, 1]; ValueError for a wrong shape, NaN or inf."""
+    if isinstance(action, np.ndarray) and action.shape == (2,) and action.dtype.kind == "f":
+        steer, accel = float(action[0]), float(action[1])
+    else:
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be an array of 2 numbers [steer, acceleration], got {action!r}") from exc
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) [steer, acceleration], got shape {a.shape}")
+        steer, accel = float(a[0]), float(a[1])
+    if not (math.isfinite(steer) and math.isfinite(accel)):
+        raise ValueError(f"action must be finite, got {[steer, accel]} (NaN or inf)")
+    return min(max(steer, -1.0), 1.0), min(max(accel, -1.0), 1.0)
+
+
 class CatUrbanEnv(gym.Env):
     """Base class; see ``CatUrbanTeacherEnv`` for the documented interface."""
 
@@ -181,26 +198,10 @@ class CatUrbanEnv(gym.Env):
         self._goal_ego = world_to_ego(goal, position[0], position[1], float(ego[2])).astype(np.float32)
         self._command = command
 
-    def _check_action(self, action) -> tuple[float, float]:
-        """``(steer, acceleration)`` clipped to [-1, 1]; ValueError for a wrong shape, NaN or inf."""
-        if isinstance(action, np.ndarray) and action.shape == (2,) and action.dtype.kind == "f":
-            steer, accel = float(action[0]), float(action[1])
-        else:
-            try:
-                a = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"action must be an array of 2 numbers [steer, acceleration], got {action!r}") from exc
-            if a.shape != (2,):
-                raise ValueError(f"action must have shape (2,) [steer, acceleration], got shape {a.shape}")
-            steer, accel = float(a[0]), float(a[1])
-        if not (math.isfinite(steer) and math.isfinite(accel)):
-            raise ValueError(f"action must be finite, got {[steer, accel]} (NaN or inf)")
-        return min(max(steer, -1.0), 1.0), min(max(accel, -1.0), 1.0)
-
     def step(self, action):
         if self._needs_reset or self.world is None:
             raise gym.error.ResetNeeded("call reset() before step() (and after an episode ended)")
-        steer, accel = self._check_action(action)
+        steer, accel = check_action(action)
         world = self.world
         prev_front, prev_xy = world.ego_front(), world.ego[:2].copy()
         prev_steer = self._last_control["steer"]
