@@ -15,7 +15,7 @@ How an image is made (``CameraRenderer.render``), all in compiled numba kernels:
 2. Ground: the ground is flat, so each ground pixel's ray meets it at a fixed
    ego-frame point; per frame that point is moved into the world by the ego pose
    and looked up in the town texture (``town_texture.py``), in the mip level that
-   matches the pixel's footprint (bilinear in the finest level, nearest in the
+   matches the pixel's footprint (bilinear in the two finest levels, nearest in the
    others). The light (sun, sky, headlights at night), wet darkening, the sky's
    reflection on wet ground and the haze by distance are folded into one gain and
    one offset per pixel and channel, built once per weather.
@@ -610,6 +610,12 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
     vs = np.empty(8)
     slope = np.empty(8)
     lut_n = haze_lut.shape[0]
+    # per row, one interval of columns already covered and the farthest inverse depth
+    # drawn in it: a later span inside it and farther than that is hidden, skipped whole
+    zbuf[:] = 0.0
+    row_lo = np.ones(height, np.int64)
+    row_hi = np.zeros(height, np.int64)
+    row_iz = np.zeros(height)
     # nearest first: sort the boxes by camera depth of their centres
     depth = np.empty(count)
     visible = np.zeros(count, np.bool_)
@@ -624,7 +630,9 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
         ccz = rot[2, 0] * bx + rot[2, 1] * by + rot[2, 2] * zm + trans[2]
         hl, hwid = boxes[bi, 6], boxes[bi, 7]
         radius = math.sqrt(hl * hl + hwid * hwid + hz * hz)
-        depth[bi] = ccz - radius
+        # nearest corner's depth: the sort key (a sphere would rank tall buildings too near)
+        depth[bi] = ccz - hl * abs(rot[2, 0] * boxes[bi, 4] + rot[2, 1] * boxes[bi, 5]) - hwid * abs(rot[2, 1] * boxes[bi, 4] - rot[2, 0] * boxes[bi, 5]) \
+            - hz * abs(rot[2, 2])
         # bounding-sphere cull against the near plane and the four sides of the view
         visible[bi] = not (ccz + radius < near or abs(ccx) - tan_h * ccz > radius * sec_h or abs(ccy) - tan_v * ccz > radius * sec_v)
     order = np.argsort(depth)
@@ -713,6 +721,16 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
                 iz1 = a_u * c1 + a_v * row + a_c
                 if iz0 <= 0.0 or iz1 <= 0.0:
                     continue
+                lo, hi = row_lo[row], row_hi[row]
+                if c0 >= lo and c1 <= hi and max(iz0, iz1) <= row_iz[row]:
+                    continue
+                far = min(iz0, iz1)
+                if hi < lo:
+                    row_lo[row], row_hi[row], row_iz[row] = c0, c1, far
+                elif c0 <= hi + 1 and c1 >= lo - 1:
+                    row_lo[row], row_hi[row], row_iz[row] = min(lo, c0), max(hi, c1), min(row_iz[row], far)
+                elif c1 - c0 > hi - lo:
+                    row_lo[row], row_hi[row], row_iz[row] = c0, c1, far
                 l0 = min(int(lut_inv_step / iz0), lut_n - 1)
                 l1 = min(int(lut_inv_step / iz1), lut_n - 1)
                 r_0 = min(cr * haze_lut[l0, 0] + haze_lut[l0, 1], 255.0)
@@ -743,22 +761,18 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
 
 
 @njit(cache=True, nogil=True)
-def _rain(image, pixel, alpha, rgb):
-    """Blend rain streaks into an (H, W, 3) image (flat)."""
-    for k in range(pixel.shape[0]):
-        a = alpha[k]
-        o = 3 * pixel[k]
+def _finish(image, out, n, rain_pixel, rain_alpha, rain_rgb):
+    """Rain streaks into the (H, W, 3) image, then the image channels first into ``out``."""
+    for k in range(rain_pixel.shape[0]):
+        a = rain_alpha[k]
+        o = 3 * rain_pixel[k]
         for ch in range(3):
             v = image[o + ch]
-            image[o + ch] = np.uint8(v + a * (rgb[ch] - v) + 0.5)
-
-
-@njit(cache=True, nogil=True)
-def _to_channels_first(src, dst, n):
+            image[o + ch] = np.uint8(v + a * (rain_rgb[ch] - v) + 0.5)
     for i in range(n):
-        dst[i] = src[3 * i]
-        dst[n + i] = src[3 * i + 1]
-        dst[2 * n + i] = src[3 * i + 2]
+        out[i] = image[3 * i]
+        out[n + i] = image[3 * i + 1]
+        out[2 * n + i] = image[3 * i + 2]
 
 
 # ---------------------------------------------------------------------------------
@@ -870,13 +884,7 @@ class CameraRenderer:
     def render(self, history: Sequence[Snapshot] | Snapshot) -> dict[str, np.ndarray]:
         snap = history if isinstance(history, Snapshot) else history[-1]
         look = self.look
-        props = self.props
-        capacity = 8 + len(props.boxes) + len(props.lamps) + _PARTS_PER_VEHICLE * (len(snap.vehicle_pose) + 1) + 3 * len(snap.pedestrian_pose)
-        if self._boxes.shape[0] < capacity:
-            self._boxes = np.zeros((capacity + 64, _BOX_WIDTH))
-        count = _collect_boxes(self._boxes, self._views, snap.ego, snap.vehicle_id, snap.vehicle_pose, snap.vehicle_size, snap.vehicle_kind, snap.pedestrian_id,
-                               snap.pedestrian_pose, props.boxes, props.lamps, snap.light_state, look.lights_on, MAX_OBJECT_DISTANCE_M, MAX_BUILDING_DISTANCE_M, _PARTS_ARRAY,
-                               _PED_PARTS, _CAR_COLOURS, _SHIRT_COLOURS, _TROUSER_COLOURS, _SKIN, _LAMP_COLOURS, _LAMP_OFF, _EGO_RGB)
+        count = self._collect(snap)
         ex, ey, eyaw = float(snap.ego[0]), float(snap.ego[1]), float(snap.ego[2])
         ec, es = math.cos(eyaw), math.sin(eyaw)
         sun_w = look.sun_dir_world
@@ -890,6 +898,17 @@ class CameraRenderer:
         frame = (count, ego_to_tex, sun_ego, headlights, tick)
         return {cam.name: self._render_camera(ci, frame) for ci, cam in enumerate(self.cameras)}
 
+    def _collect(self, snap: Snapshot) -> int:
+        """Fill ``self._boxes`` with the boxes of the scene that some camera may see."""
+        props = self.props
+        capacity = 8 + len(props.boxes) + len(props.lamps) + _PARTS_PER_VEHICLE * (len(snap.vehicle_pose) + 1) + 3 * len(snap.pedestrian_pose)
+        if self._boxes.shape[0] < capacity:
+            self._boxes = np.zeros((capacity + 64, _BOX_WIDTH))
+        return _collect_boxes(self._boxes, self._views, snap.ego, snap.vehicle_id, snap.vehicle_pose, snap.vehicle_size, snap.vehicle_kind, snap.pedestrian_id,
+                              snap.pedestrian_pose, props.boxes, props.lamps, snap.light_state, self.look.lights_on, MAX_OBJECT_DISTANCE_M,
+                              MAX_BUILDING_DISTANCE_M, _PARTS_ARRAY, _PED_PARTS, _CAR_COLOURS, _SHIRT_COLOURS, _TROUSER_COLOURS, _SKIN, _LAMP_COLOURS,
+                              _LAMP_OFF, _EGO_RGB)
+
     def _render_camera(self, ci: int, frame: tuple) -> np.ndarray:
         count, ego_to_tex, sun_ego, headlights, tick = frame
         cam, geo, view = self.cameras[ci], self._geometry[ci], self._looks[self.weather][ci]
@@ -897,24 +916,23 @@ class CameraRenderer:
         w, h = self.size
         work, zbuf = self._work[ci], self._zbuf[ci]
         flat = work.reshape(-1)
-        g0 = geo.first_ground_row
-        np.copyto(work[:g0], view.sky[:g0])
         matrices = np.matmul(np.matmul(geo.band_to_level, ego_to_tex @ geo.pixel_to_ground), geo.band_shift)
         for (r0, r1, level), matrix in zip(geo.bands, matrices):
-            cv2.warpPerspective(self._levels[level], matrix, (w, r1 - r0), dst=work[r0:r1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            # bilinear where the texture is magnified (near), nearest in the prefiltered far levels
+            interpolation = cv2.INTER_LINEAR if level < 2 else cv2.INTER_NEAREST
+            cv2.warpPerspective(self._levels[level], matrix, (w, r1 - r0), dst=work[r0:r1], flags=interpolation | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_REPLICATE)
+        g0 = geo.first_ground_row
+        np.copyto(work[:g0], view.sky[:g0])
         ground = work[g0:]
         cv2.multiply(ground, view.gain, dst=ground, scale=1.0 / 128.0)
         cv2.add(ground, view.add, dst=ground)
-        zbuf.fill(0.0)
         k = cam.intrinsics
         _draw_boxes(flat, zbuf, w, h, self._boxes, count, 1 << ci, self._rotations[ci], self._translations[ci], k[0, 0], k[1, 1], k[0, 2], k[1, 2], NEAR_M,
                     sun_ego, look.sun_rgb, look.ambient_rgb, headlights, self._haze_lut, 1.0 / HAZE_LUT_STEP_M, _FACES, _FACE_NORMALS)
-        if view.rain_pixels:
-            i = tick % len(view.rain_pixels)
-            _rain(flat, view.rain_pixels[i], view.rain_alpha[i], _RAIN_RGB)
         image = np.empty((3, h, w), np.uint8)
-        _to_channels_first(flat, image.reshape(-1), w * h)
+        i = tick % len(view.rain_pixels) if view.rain_pixels else -1
+        _finish(flat, image.reshape(-1), w * h, view.rain_pixels[i] if i >= 0 else _NO_PIXELS, view.rain_alpha[i] if i >= 0 else _NO_ALPHA, _RAIN_RGB)
         return image
 
     def close(self) -> None:
@@ -925,6 +943,8 @@ _EGO_RGB = np.array([232.0, 232.0, 236.0])
 _SKIN = np.asarray(_SKIN_RGB, np.float64)
 _LAMP_OFF = np.asarray(_LAMP_OFF_RGB, np.float64)
 _RAIN_RGB = np.array([200.0, 205.0, 215.0])
+_NO_PIXELS = np.zeros(0, np.int64)
+_NO_ALPHA = np.zeros(0, np.float64)
 
 
 def _rain_pattern(rng: np.random.Generator, width: int, height: int, intensity: float) -> tuple[np.ndarray, np.ndarray]:
