@@ -240,8 +240,19 @@ def _view_geometry(camera: Camera, texels_per_meter: float, levels: int) -> _Vie
         r1 = r
         while r1 + 1 < h and level[r1 + 1] == level[r]:
             r1 += 1
-        bands.append((r, r1 + 1, int(level[r])))
+        bands.append([r, r1 + 1, int(level[r])])
         r = r1 + 1
+    # thin bands cost a warp call each: merge one thinner than H / 16 rows into the band
+    # below it (finer level: a little aliasing rather than blur)
+    min_rows = max(3, h // 16)
+    i = 0
+    while i < len(bands) - 1:
+        if bands[i][1] - bands[i][0] < min_rows:
+            bands[i + 1][0] = bands[i][0]
+            del bands[i]
+        else:
+            i += 1
+    bands = [tuple(b) for b in bands]
     # homography: ground (x, y, 1) -> pixel is K [r1 r2 t]; invert it
     ground_to_pixel = k @ np.stack([camera.rotation[:, 0], camera.rotation[:, 1], camera.translation], axis=1)
     pixel_to_ground = np.linalg.inv(ground_to_pixel)
