@@ -431,8 +431,9 @@ LOD_PIXELS = 12.0
 
 
 @njit(cache=True, nogil=True)
-def _seen_by(views, x, y, z_mid, radius):
-    """Bit mask of the cameras whose view the sphere may reach (0: none, or sub-pixel)."""
+def _seen_by(views, x, y, z_mid, radius, thickness):
+    """Bit mask of the cameras whose view the sphere may reach; 0 also where the box's
+    ``thickness`` (its middle half extent: a pole's width) is under MIN_PIXELS / 2."""
     mask = 0
     for j in range(views.shape[0]):
         dx, dy, dz = x - views[j, 0], y - views[j, 1], z_mid - views[j, 7]
@@ -443,7 +444,7 @@ def _seen_by(views, x, y, z_mid, radius):
         if abs(lateral) - views[j, 4] * forward > radius * views[j, 5]:
             continue
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if dist > radius and radius * views[j, 6] < MIN_PIXELS * dist:
+        if dist > radius and 2.0 * thickness * views[j, 6] < MIN_PIXELS * dist:
             continue
         mask |= 1 << j
     return mask
@@ -454,7 +455,9 @@ def _put_box(out, n, views, ex, ey, ec, es, x, y, z0, z1, yaw_c, yaw_s, hl, hw, 
     """Append one box (world frame in, ego frame out) if some camera may see it."""
     dx, dy = x - ex, y - ey
     bx, by = ec * dx + es * dy, -es * dx + ec * dy
-    mask = _seen_by(views, bx, by, 0.5 * (z0 + z1), math.sqrt(hl * hl + hw * hw + 0.25 * (z1 - z0) * (z1 - z0)))
+    hz = 0.5 * (z1 - z0)
+    middle = max(min(hl, hw), min(max(hl, hw), hz))
+    mask = _seen_by(views, bx, by, 0.5 * (z0 + z1), math.sqrt(hl * hl + hw * hw + hz * hz), middle)
     if mask == 0:
         return n
     out[n, 0] = bx
@@ -499,7 +502,7 @@ def _colour_of(mode, body, lights_on, skin):
 def _vehicle_parts(out, n, views, ex, ey, ec, es, x, y, yaw, length, width, kind, body, lights_on, parts, skin):
     dx, dy = x - ex, y - ey
     bx, by = ec * dx + es * dy, -es * dx + ec * dy
-    if _seen_by(views, bx, by, 1.7, 0.5 * math.sqrt(length * length + width * width + 12.0)) == 0:
+    if _seen_by(views, bx, by, 1.7, 0.5 * math.sqrt(length * length + width * width + 12.0), 0.5 * width) == 0:
         return n
     c, s = math.cos(yaw), math.sin(yaw)
     dist = math.sqrt(bx * bx + by * by)
@@ -596,6 +599,31 @@ _FACE_NORMALS = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0
 
 
 @njit(cache=True, nogil=True)
+def _box_hidden(corners, near, fx, fy, cx, cy, width, height, row_lo, row_hi, row_iz):
+    """Whether a box (8 corners, camera frame) lies wholly behind what the rows' covered
+    intervals hold (conservative: False when unsure)."""
+    umin, umax, vmin, vmax, zmin = 1e30, -1e30, 1e30, -1e30, 1e30
+    for k in range(8):
+        z = corners[k, 2]
+        if z <= near:
+            return False
+        u = fx * corners[k, 0] / z + cx
+        v = fy * corners[k, 1] / z + cy
+        umin, umax = min(umin, u), max(umax, u)
+        vmin, vmax = min(vmin, v), max(vmax, v)
+        zmin = min(zmin, z)
+    r0, r1 = max(0, int(math.ceil(vmin))), min(height - 1, int(math.floor(vmax)))
+    c0, c1 = max(0, int(math.ceil(umin))), min(width - 1, int(math.floor(umax)))
+    if r1 < r0 or c1 < c0:
+        return True  # covers no pixel centre
+    nearest = 1.0 / zmin
+    for row in range(r0, r1 + 1):
+        if c0 < row_lo[row] or c1 > row_hi[row] or nearest > row_iz[row]:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans, fx, fy, cx, cy, near, sun_ego, sun_rgb, ambient, headlights, haze_lut,
                 lut_inv_step, faces, face_normals):
     """Fill the visible faces of ``boxes[:count]`` into one (H, W, 3) image (flat).
@@ -662,6 +690,10 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
             corners[k, 0] = rot[0, 0] * ex_ + rot[0, 1] * ey_ + rot[0, 2] * ez_ + trans[0]
             corners[k, 1] = rot[1, 0] * ex_ + rot[1, 1] * ey_ + rot[1, 2] * ez_ + trans[1]
             corners[k, 2] = rot[2, 0] * ex_ + rot[2, 1] * ey_ + rot[2, 2] * ez_ + trans[2]
+        # whole-box occlusion: in front of the near plane, inside every row's covered
+        # interval and farther than all drawn there -> hidden
+        if _box_hidden(corners, near, fx, fy, cx, cy, width, height, row_lo, row_hi, row_iz):
+            continue
         emissive = boxes[bi, 11] > 0.5
         for f in range(faces.shape[0]):
             # face normal: box frame -> ego frame -> camera frame
@@ -683,9 +715,12 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
             if m < 3:
                 continue
             vmin, vmax = 1e30, -1e30
+            zmin, zmax = 1e30, 0.0
             for k in range(m):
                 us[k] = fx * qx[k] / qz[k] + cx
                 vs[k] = fy * qy[k] / qz[k] + cy
+                zmin = min(zmin, qz[k])
+                zmax = max(zmax, qz[k])
                 vmin = min(vmin, vs[k])
                 vmax = max(vmax, vs[k])
             r0 = max(0, int(math.ceil(vmin)))
@@ -714,6 +749,13 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
                 j = k + 1 if k + 1 < m else 0
                 slope[k] = (us[j] - us[k]) / (vs[j] - vs[k]) if vs[j] != vs[k] else 0.0
             a_u32 = np.float32(a_u)
+            # a face whose depths share one haze step is one colour (most small faces)
+            lz0 = min(int(zmin * lut_inv_step), lut_n - 1)
+            lz1 = min(int(zmax * lut_inv_step), lut_n - 1)
+            flat_haze = lz0 == lz1 or (haze_lut[lz0, 0] - haze_lut[lz1, 0]) < 0.004
+            face_r = np.uint8(min(cr * haze_lut[lz0, 0] + haze_lut[lz0, 1] + 0.5, 255.0))
+            face_g = np.uint8(min(cg * haze_lut[lz0, 0] + haze_lut[lz0, 2] + 0.5, 255.0))
+            face_b = np.uint8(min(cb * haze_lut[lz0, 0] + haze_lut[lz0, 3] + 0.5, 255.0))
             for row in range(r0, r1 + 1):
                 xl, xr = 1e30, -1e30
                 for k in range(m):
@@ -742,6 +784,20 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
                     row_lo[row], row_hi[row], row_iz[row] = min(lo, c0), max(hi, c1), min(row_iz[row], far)
                 elif c1 - c0 > hi - lo:
                     row_lo[row], row_hi[row], row_iz[row] = c0, c1, far
+                if flat_haze:
+                    idx = np.uint64(row * width + c0)
+                    stop = idx + np.uint64(c1 - c0 + 1)
+                    inv_z = np.float32(iz0)
+                    while idx < stop:
+                        if inv_z > zbuf[idx]:
+                            zbuf[idx] = inv_z
+                            o = np.uint64(3) * idx
+                            image[o] = face_r
+                            image[o + np.uint64(1)] = face_g
+                            image[o + np.uint64(2)] = face_b
+                        idx += np.uint64(1)
+                        inv_z += a_u32
+                    continue
                 l0 = min(int(lut_inv_step / iz0), lut_n - 1)
                 l1 = min(int(lut_inv_step / iz1), lut_n - 1)
                 r_0 = min(cr * haze_lut[l0, 0] + haze_lut[l0, 1], 255.0)
