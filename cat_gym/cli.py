@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from cat_gym.benchmark.table import add_parser as add_table_parser
+
 
 def _demo(args: argparse.Namespace) -> int:
     from cat_gym.demo import DemoConfig, run_demo
@@ -39,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--town", default="Town05")
     bench.add_argument("--out", default=None, help="write the results as JSON to this file")
     bench.set_defaults(func=_bench)
+    add_table_parser(sub)
     return parser
 
 

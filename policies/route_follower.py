@@ -20,12 +20,18 @@ class RouteFollower:
     normalised action ``[steer, acceleration]`` (steer > 0 right).
     """
 
+    name = "route_follower"
+    observation = "none"
+
     def __init__(self, target_speed_mps: float = 6.0, lookahead_m: float = 5.0, speed_gain: float = 0.5):
         self.target_speed_mps = target_speed_mps
         self.lookahead_m = lookahead_m
         self.speed_gain = speed_gain
 
-    def act(self, env) -> np.ndarray:
+    def reset(self, env=None) -> None:
+        """Stateless: nothing to reset."""
+
+    def act(self, env, obs=None) -> np.ndarray:
         env = env.unwrapped
         x, y, yaw, speed, _, length, _ = env.world.ego
         route = env.route

@@ -16,6 +16,7 @@ from gymnasium import spaces
 
 from cat_gym.criteria.route_scorer import RouteScorer
 from cat_gym.envs.reward import RoachReward
+from cat_gym.envs.scenarios import ScenarioRunner
 from cat_gym.envs.settings import EnvSettings, parse_settings
 from cat_gym.presets import bev_ego_offset_px
 from cat_gym.sensors.bev import BevRenderer
@@ -134,9 +135,9 @@ class CatUrbanEnv(gym.Env):
         route index) and ``town`` to override the settings for this episode only."""
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"route", "town", "weather"}
+        unknown = set(options) - {"route", "town", "weather", "scenarios"}
         if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options: route, town, weather")
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; valid options: route, town, weather, scenarios")
         self.set_weather(options.get("weather", self.settings.weather))
         s = self.settings
         rng = self.np_random
@@ -174,6 +175,7 @@ class CatUrbanEnv(gym.Env):
             self.world.pedestrians.sudden_crossing_per_s = 0.0
         self.tracker = RouteTracker(self.route)
         self.tracker.update(*self.world.ego[:3])
+        self.scenarios = ScenarioRunner(options.get("scenarios", ()), self.route, town)
         self.scorer = RouteScorer(town, self.route.length_m)
         self.goal_planner = GoalPlanner(self.route)
         self.reward_fn = RoachReward(self, s.desired_speed_mps)
@@ -209,6 +211,8 @@ class CatUrbanEnv(gym.Env):
         self._last_control = world.tick(float(steer), float(accel))
         t1 = time.perf_counter()
         self.tracker.update(*world.ego[:3])
+        if self.scenarios.pending:
+            self.scenarios.update(world, self.tracker)
         new = self.scorer.update(world, self.tracker, prev_front, prev_xy)
         self.profile["world"] += t1 - t0
         self.profile["criteria"] += time.perf_counter() - t1

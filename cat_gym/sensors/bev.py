@@ -51,6 +51,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from cat_gym.world.queries import rects_overlap as _boxes_overlap
 from cat_gym.world.state import DT_S, LIGHT_RED, MARK_BROKEN, MARK_SOLID, PEDESTRIAN_RADIUS_M, Snapshot, TownMap
 
 BEV_CHANNEL_NAMES = (
@@ -365,26 +366,6 @@ def _draw_box_multi(canvas, n, x, y, cos_yaw, sin_yaw, half_length, half_width, 
     visible, col, row, fwd_col, fwd_row, hl_px, hw_px = _box_in_pixels(x, y, cos_yaw, sin_yaw, half_length, half_width, frame)
     if visible:
         _fill_box_multi(canvas, n, col, row, fwd_col, fwd_row, hl_px, hw_px)
-
-
-@njit(cache=True, nogil=True, _nrt=False)
-def _boxes_overlap(ax, ay, ac, a_s, ahl, ahw, bx, by, bc, bs, bhl, bhw):
-    """Separating-axis test of two rectangles (centre, heading cos/sin, half extents).
-
-    The same answer as ``geometry.boxes_overlap`` on their corners; touching counts.
-    """
-    dx, dy = bx - ax, by - ay
-    reach = ahl + ahw + bhl + bhw
-    if dx * dx + dy * dy > reach * reach:
-        return False
-    rc = abs(bc * ac + bs * a_s)  # |cos| of the relative heading
-    rs = abs(bs * ac - bc * a_s)  # |sin|
-    return (
-        abs(dx * ac + dy * a_s) <= ahl + bhl * rc + bhw * rs
-        and abs(-dx * a_s + dy * ac) <= ahw + bhl * rs + bhw * rc
-        and abs(dx * bc + dy * bs) <= bhl + ahl * rc + ahw * rs
-        and abs(-dx * bs + dy * bc) <= bhw + ahl * rs + ahw * rc
-    )
 
 
 @njit(cache=True, nogil=True, _nrt=False)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from cat_gym.world.state import DT_S, LIGHT_RED, TownMap
+from cat_gym.world.state import DT_S, LIGHT_RED, PEDESTRIAN_RADIUS_M, TownMap
 
 SUDDEN_CROSSING_PER_S = 1.0 / 400.0
 """Rate at which a pedestrian on a sidewalk starts crossing the road where it is."""
@@ -48,6 +48,8 @@ class Pedestrians:
         self.cross_from = np.zeros((n, 2))
         self.cross_to = np.zeros((n, 2))
         self.cross_progress = np.zeros(n)
+        self.blocked_s = np.zeros(n)
+        """Seconds a pedestrian has waited for an ego in its way (0: walking)."""
         self.xy = np.zeros((n, 2))
         self.pose = np.zeros((n, 3))
         self.yaw = np.zeros(n)
@@ -90,7 +92,21 @@ class Pedestrians:
         if speed_mps is not None:
             self.speed[which] = speed_mps
 
-    def step(self, rng: np.random.Generator, light_state: np.ndarray, dt_s: float = DT_S) -> None:
+    def send_across(self, i: int, start_xy: np.ndarray, end_xy: np.ndarray, speed_mps: float) -> None:
+        """Scenario hook: pedestrian ``i`` appears at ``start_xy`` and walks straight to
+        ``end_xy`` (then on from the nearest sidewalk), like a sudden crossing."""
+        self.crossing[i] = True
+        self.waiting[i] = False
+        self.blocked_s[i] = 0.0
+        self.cross_from[i] = start_xy
+        self.cross_to[i] = end_xy
+        self.cross_progress[i] = 0.0
+        self.speed[i] = speed_mps
+        self._update_poses()
+
+    def step(self, rng: np.random.Generator, light_state: np.ndarray, dt_s: float = DT_S, egos: np.ndarray | None = None) -> None:
+        """One tick. ``egos`` (E, 6) ``[x, y, yaw, speed, length, width]``: a pedestrian on
+        the road does not step into an ego's box (it waits until the way is clear)."""
         n = self.count
         if n == 0:
             return
@@ -103,7 +119,7 @@ class Pedestrians:
             self.crossing, self.cross_from, self.cross_to, self.cross_progress, rnd,
             t.walk_p0, self.seg_dir, self.seg_normal, self.seg_yaw, self.seg_len, t.walk_next, self.num_next,
             t.walk_crossing_light, self.is_sidewalk, self.has_cross, self.cross_vec, light_state,
-            self.sudden_crossing_per_s * dt_s, dt_s, xy, yaw, pose,
+            self.sudden_crossing_per_s * dt_s, dt_s, xy, yaw, pose, _NO_EGOS if egos is None else egos, self.blocked_s,
         )
         # new arrays every tick: snapshots may keep references to the old ones
         self.xy, self.yaw, self.pose = xy, yaw, pose
@@ -116,7 +132,8 @@ class Pedestrians:
         self.xy, self.yaw, self.pose = xy, yaw, pose
 
     def current_speed(self) -> np.ndarray:
-        return np.where(self.waiting, 0.0, self.speed)
+        """Walking speed now: 0 while waiting at a crossing or for an ego in the way."""
+        return np.where(self.waiting | (self.blocked_s > 0.0), 0.0, self.speed)
 
 
 @numba.njit(cache=True)
@@ -135,10 +152,27 @@ def _pedestrian_poses(seg, progress, offset, crossing, cross_from, cross_to, cro
         pose[i, 0], pose[i, 1], pose[i, 2] = xy[i, 0], xy[i, 1], yaw[i]
 
 
+EGO_CLEARANCE_M = PEDESTRIAN_RADIUS_M + 0.3
+"""Pedestrians on the road keep this far from an ego's box."""
+TURN_BACK_AFTER_S = 2.0
+"""A crossing pedestrian blocked by an ego this long walks back to where it came from."""
+_NO_EGOS = np.zeros((0, 6))
+
+
+@numba.njit(cache=True)
+def _in_ego_box(x, y, egos):
+    for e in range(egos.shape[0]):
+        dx, dy = x - egos[e, 0], y - egos[e, 1]
+        c, s = np.cos(egos[e, 2]), np.sin(egos[e, 2])
+        if abs(c * dx + s * dy) <= 0.5 * egos[e, 4] + EGO_CLEARANCE_M and abs(-s * dx + c * dy) <= 0.5 * egos[e, 5] + EGO_CLEARANCE_M:
+            return True
+    return False
+
+
 @numba.njit(cache=True)
 def _pedestrian_step(seg, progress, speed, walk_speed, offset, waiting, next_seg, crossing, cross_from, cross_to, cross_progress,
                      rnd, p0, seg_dir, seg_normal, seg_yaw, seg_len, walk_next, num_next, crossing_light, is_sidewalk, has_cross,
-                     cross_vec, light_state, cross_prob, dt, xy, yaw, pose):
+                     cross_vec, light_state, cross_prob, dt, xy, yaw, pose, egos, blocked_s):
     """One tick of all pedestrians (in place), then their poses into ``xy``, ``yaw``."""
     n = seg.shape[0]
     for i in range(n):
@@ -151,6 +185,19 @@ def _pedestrian_step(seg, progress, speed, walk_speed, offset, waiting, next_seg
                 waiting[i] = False
         if crossing[i]:
             length = max(np.hypot(cross_to[i, 0] - cross_from[i, 0], cross_to[i, 1] - cross_from[i, 1]), 1e-6)
+            f = min(cross_progress[i] + speed[i] * dt / length, 1.0)
+            if _in_ego_box(cross_from[i, 0] + (cross_to[i, 0] - cross_from[i, 0]) * f, cross_from[i, 1] + (cross_to[i, 1] - cross_from[i, 1]) * f, egos):
+                # an ego stands in the way: wait, and after a while turn back
+                blocked_s[i] += dt
+                if blocked_s[i] > TURN_BACK_AFTER_S:
+                    for k in range(2):
+                        a = cross_from[i, k]
+                        cross_from[i, k] = cross_to[i, k]
+                        cross_to[i, k] = a
+                    cross_progress[i] = 1.0 - cross_progress[i]
+                    blocked_s[i] = 0.0
+                continue
+            blocked_s[i] = 0.0
             cross_progress[i] += speed[i] * dt / length
             if cross_progress[i] >= 1.0:
                 # land on the nearest sidewalk and walk on
@@ -181,6 +228,22 @@ def _pedestrian_step(seg, progress, speed, walk_speed, offset, waiting, next_seg
             cross_to[i, 0], cross_to[i, 1] = x + cross_vec[g, 0], y + cross_vec[g, 1]
             cross_progress[i] = 0.0
             continue
+        # (sidewalk paths too: an ego on the sidewalk, or a path that cuts a corner)
+        g = seg[i]
+        ahead = progress[i] + speed[i] * dt
+        if _in_ego_box(p0[g, 0] + seg_dir[g, 0] * ahead + seg_normal[g, 0] * offset[i], p0[g, 1] + seg_dir[g, 1] * ahead + seg_normal[g, 1] * offset[i], egos):
+            blocked_s[i] += dt
+            if blocked_s[i] > TURN_BACK_AFTER_S:
+                # walk back to the start of the path piece, then on from the nearest sidewalk
+                crossing[i] = True
+                cross_from[i, 0] = p0[g, 0] + seg_dir[g, 0] * progress[i] + seg_normal[g, 0] * offset[i]
+                cross_from[i, 1] = p0[g, 1] + seg_dir[g, 1] * progress[i] + seg_normal[g, 1] * offset[i]
+                cross_to[i, 0] = p0[g, 0] + seg_normal[g, 0] * offset[i]
+                cross_to[i, 1] = p0[g, 1] + seg_normal[g, 1] * offset[i]
+                cross_progress[i] = 0.0
+                blocked_s[i] = 0.0
+            continue
+        blocked_s[i] = 0.0
         progress[i] += speed[i] * dt
         if progress[i] >= seg_len[seg[i]]:
             progress[i] = seg_len[seg[i]]

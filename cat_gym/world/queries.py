@@ -82,3 +82,23 @@ def box_overlaps(box: np.ndarray, corners: np.ndarray) -> np.ndarray:
                 if amax < bmin or bmax < amin:
                     out[j] = False
     return out
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)  # allocates nothing; see sensors/bev.py
+def rects_overlap(ax, ay, ac, a_s, ahl, ahw, bx, by, bc, bs, bhl, bhw):
+    """Separating-axis test of two rectangles (centre, heading cos/sin, half extents).
+
+    The same answer as ``geometry.boxes_overlap`` on their corners; touching counts.
+    """
+    dx, dy = bx - ax, by - ay
+    reach = ahl + ahw + bhl + bhw
+    if dx * dx + dy * dy > reach * reach:
+        return False
+    rc = abs(bc * ac + bs * a_s)  # |cos| of the relative heading
+    rs = abs(bs * ac - bc * a_s)  # |sin|
+    return (
+        abs(dx * ac + dy * a_s) <= ahl + bhl * rc + bhw * rs
+        and abs(-dx * a_s + dy * ac) <= ahw + bhl * rs + bhw * rc
+        and abs(dx * bc + dy * bs) <= bhl + ahl * rc + ahw * rs
+        and abs(-dx * bs + dy * bc) <= bhw + ahl * rs + ahw * rc
+    )

@@ -152,7 +152,7 @@ class World:
     def _advance_actors(self, light_state: np.ndarray, egos: np.ndarray, ego_lanes: np.ndarray, ego_s: np.ndarray) -> None:
         on_road = self.pedestrians.on_road()
         self.traffic.step(self.rng, light_state, egos, ego_lanes, ego_s, np.ascontiguousarray(self.pedestrians.xy[on_road]))
-        self.pedestrians.step(self.rng, light_state)
+        self.pedestrians.step(self.rng, light_state, egos=egos)
 
     def tick(self, steer: float, acceleration: float) -> dict[str, float]:
         """Advance the world by one tick with the (only) ego's normalised action.

@@ -1,0 +1,339 @@
+"""Comparison tables of evaluation results, in the layout of CaT's Table 1.
+
+One row per ``results.json`` (DESIGN section 6) with the columns Method, DS, RC, IS
+(each ``mean ± std`` over repetitions) and the infractions per km Ped, Veh, LC, Red,
+OR, Dev, TO, Blk. The summary of each results file is recomputed from its route
+score records with ``cat_gym.criteria.scoring.summarize``, so a table never shows a
+stale summary; a stored summary that disagrees raises a ``ResultsWarning``.
+
+Formats: ``markdown`` (a GitHub pipe table), ``csv`` (a header row and full-precision
+numbers with separate ``*_mean`` and ``*_std`` columns, for pandas) and ``latex`` (a
+``tabular``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from cat_gym.criteria.infraction import INFRACTION_KINDS
+from cat_gym.criteria.scoring import PER_KM_KEYS, summarize
+
+TABLE_FORMATS: tuple[str, ...] = ("markdown", "csv", "latex")
+"""Formats ``make_table`` writes."""
+
+FILE_SUFFIX: dict[str, str] = {"markdown": ".md", "csv": ".csv", "latex": ".tex"}
+"""File suffix of each table format."""
+
+RESULTS_FILE = "results.json"
+"""Name of the results file inside an evaluation folder."""
+
+SCORE_COLUMNS: tuple[tuple[str, str, int], ...] = (("DS", "ds", 1), ("RC", "rc", 1), ("IS", "is", 2))
+"""(column title, summary key prefix, decimals) of the ``mean ± std`` columns."""
+
+PER_KM_TITLES: dict[str, str] = {
+    "ped": "Ped",
+    "veh": "Veh",
+    "lc": "LC",
+    "red": "Red",
+    "or": "OR",
+    "dev": "Dev",
+    "to": "TO",
+    "blk": "Blk",
+}
+"""Column title of each summary ``per_km`` key."""
+
+PER_KM_DECIMALS = 2
+"""Decimals of the infractions-per-km columns."""
+
+_REQUIRED_KEYS: tuple[str, ...] = ("agent", "suite", "repetitions", "routes")
+_ROUTE_NUMBER_KEYS: tuple[str, ...] = ("repetition", "driven_m", "rc", "is", "ds")
+_LATEX_SPECIAL: dict[str, str] = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
+
+
+class InvalidResultsError(ValueError):
+    """A results file, or results dict, that does not hold DESIGN section 6 results; the message names the file and the key."""
+
+
+class ResultsWarning(UserWarning):
+    """A results file is readable but not consistent (a stale summary, missing repetitions)."""
+
+
+def _check_results(data: Any, source: str) -> None:
+    """Raise ``InvalidResultsError`` naming ``source`` and the key when ``data`` is not a usable results dict."""
+    if not isinstance(data, Mapping):
+        raise InvalidResultsError(f"{source}: expected a JSON object with keys {list(_REQUIRED_KEYS)}, got {type(data).__name__}")
+    for key in _REQUIRED_KEYS:
+        if key not in data:
+            raise InvalidResultsError(f"{source}: missing key {key!r} (a results file needs {list(_REQUIRED_KEYS)})")
+    repetitions = data["repetitions"]
+    if isinstance(repetitions, bool) or not isinstance(repetitions, int) or repetitions < 1:
+        raise InvalidResultsError(f"{source}: 'repetitions' must be a positive integer, got {repetitions!r}")
+    routes = data["routes"]
+    if not isinstance(routes, list) or len(routes) == 0:
+        raise InvalidResultsError(f"{source}: 'routes' must be a non-empty list of route score records")
+    for index, route in enumerate(routes):
+        where = f"{source}: routes[{index}]"
+        if not isinstance(route, Mapping):
+            raise InvalidResultsError(f"{where} is not a route score record (a JSON object)")
+        for key in (*_ROUTE_NUMBER_KEYS, "infractions"):
+            if key not in route:
+                raise InvalidResultsError(f"{where}: missing key {key!r}")
+        for key in _ROUTE_NUMBER_KEYS:
+            value = route[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InvalidResultsError(f"{where}: {key!r} must be a number, got {value!r}")
+        if not isinstance(route["infractions"], list):
+            raise InvalidResultsError(f"{where}: 'infractions' must be a list")
+        for number, infraction in enumerate(route["infractions"]):
+            kind = infraction.get("kind") if isinstance(infraction, Mapping) else None
+            if kind not in INFRACTION_KINDS:
+                raise InvalidResultsError(f"{where}: infractions[{number}] has kind {kind!r}; expected one of {INFRACTION_KINDS}")
+
+
+def _summary_differences(stored: Any, recomputed: Mapping[str, Any]) -> list[str]:
+    """Keys of ``recomputed`` (``per_km.<key>`` for rates) that ``stored`` lacks or disagrees on."""
+    if not isinstance(stored, Mapping):
+        return ["summary"]
+    pairs: list[tuple[str, Any, float]] = [(key, stored.get(key), value) for key, value in recomputed.items() if key != "per_km"]
+    stored_per_km = stored.get("per_km") if isinstance(stored.get("per_km"), Mapping) else {}
+    pairs += [(f"per_km.{key}", stored_per_km.get(key), value) for key, value in recomputed["per_km"].items()]
+    differences = []
+    for key, old, new in pairs:
+        if isinstance(old, bool) or not isinstance(old, (int, float)) or not math.isclose(old, new, rel_tol=1e-9, abs_tol=1e-9):
+            differences.append(key)
+    return differences
+
+
+def load_results(path: str | Path) -> dict[str, Any]:
+    """Read an evaluation's ``results.json`` and recompute its summary.
+
+    Args:
+        path: a ``results.json`` file, or a folder holding one.
+
+    Returns:
+        The file's content (``{"agent", "suite", "repetitions", "routes", ...}``) with
+        ``"summary"`` replaced by ``summarize(routes)``.
+
+    Raises:
+        InvalidResultsError: (a ``ValueError``) for a missing file, a file that is
+        not JSON, or a missing or malformed key; the message names the file and
+        the key.
+
+    Warns:
+        ResultsWarning: when the stored summary disagrees with the recomputed one, or
+        the routes hold a different number of repetitions than ``"repetitions"`` says.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if not (path / RESULTS_FILE).is_file():
+            raise InvalidResultsError(f"{path}: folder holds no {RESULTS_FILE}")
+        path = path / RESULTS_FILE
+    if not path.is_file():
+        raise InvalidResultsError(f"{path}: no such results file")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InvalidResultsError(f"{path}: not valid JSON ({exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise InvalidResultsError(f"{path}: not a UTF-8 text file ({exc})") from exc
+    _check_results(data, str(path))
+    results = dict(data)
+    summary = summarize(results["routes"])
+    if "summary" in data:
+        differences = _summary_differences(data["summary"], summary)
+        if differences:
+            warnings.warn(
+                f"{path}: stored summary disagrees with the route records on {', '.join(differences)}; using the recomputed summary",
+                ResultsWarning,
+                stacklevel=2,
+            )
+    repetitions_found = len({int(route["repetition"]) for route in results["routes"]})
+    if repetitions_found != results["repetitions"]:
+        warnings.warn(
+            f"{path}: 'repetitions' is {results['repetitions']!r} but the routes hold {repetitions_found} repetition(s); "
+            "std is over the repetitions found",
+            ResultsWarning,
+            stacklevel=2,
+        )
+    results["summary"] = summary
+    return results
+
+
+def _rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) -> list[tuple[str, dict[str, Any]]]:
+    """(Method label, recomputed summary) of each results dict, in order."""
+    if labels is not None and len(labels) != len(results):
+        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
+    rows = []
+    for index, result in enumerate(results):
+        _check_results(result, f"results[{index}]")
+        label = str(labels[index]) if labels is not None else str(result["agent"])
+        rows.append((label, summarize(result["routes"])))
+    return rows
+
+
+def _header() -> list[str]:
+    return ["Method", *(title for title, _, _ in SCORE_COLUMNS), *(PER_KM_TITLES[key] for key in PER_KM_KEYS.values())]
+
+
+def _formatted_cells(summary: Mapping[str, Any], plus_minus: str) -> list[str]:
+    """The DS, RC, IS and per-km cells of one row, rounded for display."""
+    cells = [
+        f"{summary[f'{key}_mean']:.{decimals}f}{plus_minus}{summary[f'{key}_std']:.{decimals}f}" for _, key, decimals in SCORE_COLUMNS
+    ]
+    cells += [f"{summary['per_km'][key]:.{PER_KM_DECIMALS}f}" for key in PER_KM_KEYS.values()]
+    return cells
+
+
+def _markdown(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    header = _header()
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|"]
+    for label, summary in rows:
+        cells = [label.replace("|", "\\|"), *_formatted_cells(summary, " ± ")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    header = ["Method"]
+    for title, _, _ in SCORE_COLUMNS:
+        header += [f"{title}_mean", f"{title}_std"]
+    header += [PER_KM_TITLES[key] for key in PER_KM_KEYS.values()]
+    writer.writerow(header)
+    for label, summary in rows:
+        row: list[Any] = [label]
+        for _, key, _ in SCORE_COLUMNS:
+            row += [summary[f"{key}_mean"], summary[f"{key}_std"]]
+        row += [summary["per_km"][key] for key in PER_KM_KEYS.values()]
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped (``student_v2`` -> ``student\\_v2``)."""
+    return "".join(_LATEX_SPECIAL.get(char, char) for char in text)
+
+
+def _latex(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    header = _header()
+    lines = [
+        "% DS and RC in percent, IS in [0, 1] (mean $\\pm$ std over repetitions); infractions per km",
+        "\\begin{tabular}{l" + "r" * (len(header) - 1) + "}",
+        "\\hline",
+        " & ".join(header) + " \\\\",
+        "\\hline",
+    ]
+    for label, summary in rows:
+        lines.append(" & ".join([latex_escape(label), *_formatted_cells(summary, " $\\pm$ ")]) + " \\\\")
+    lines += ["\\hline", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labels: Sequence[str] | None = None) -> str:
+    """A comparison table of evaluation results, one row per results dict, in order.
+
+    Columns: Method, DS, RC, IS (``mean ± std`` over repetitions; DS and RC in
+    percent with one decimal, IS with two) and infractions per km Ped, Veh, LC, Red,
+    OR, Dev, TO, Blk (two decimals). The numbers come from ``summarize`` of each
+    result's ``"routes"``; a ``"summary"`` in the dicts is not read.
+
+    Args:
+        results: results dicts, e.g. from ``load_results``.
+        fmt: ``"markdown"``, ``"csv"`` (full-precision numbers, ``DS_mean``,
+            ``DS_std``, ... columns) or ``"latex"``.
+        labels: Method of each row; default each result's ``"agent"``.
+
+    Returns:
+        The table as text, ending with a newline.
+
+    Raises:
+        ValueError: for an unknown format, a label count that differs from the
+        number of results, or a malformed results dict.
+    """
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    rows = _rows(results, labels)
+    if fmt == "markdown":
+        return _markdown(rows)
+    if fmt == "csv":
+        return _csv(rows)
+    return _latex(rows)
+
+
+def run_table(args: argparse.Namespace) -> int:
+    """The ``cat-gym table`` command: read results files, print or write tables.
+
+    Without ``--out`` the table is printed; with ``--out`` a single format goes to
+    that file (or to ``table.<ext>`` inside it when it is a folder), and ``--format
+    all`` writes ``table.md``, ``table.csv`` and ``table.tex`` into the folder.
+
+    Raises:
+        ValueError: for unreadable results, a label count that differs from the
+        number of paths, ``--format all`` without ``--out``, or an ``--out`` that is a
+        file where a folder is needed.
+    """
+    results = [load_results(path) for path in args.paths]
+    formats = TABLE_FORMATS if args.format == "all" else (args.format,)
+    tables = {fmt: make_table(results, fmt, args.labels) for fmt in formats}
+    if args.out is None:
+        if len(formats) > 1:
+            raise ValueError("--format all writes three files: give a folder with --out DIR")
+        sys.stdout.write(tables[formats[0]])
+        return 0
+    out = Path(args.out)
+    if len(formats) > 1 or out.is_dir() or args.out.endswith(("/", "\\")):
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is a file; --format {args.format} needs a folder")
+        out.mkdir(parents=True, exist_ok=True)
+        targets = {fmt: out / f"table{FILE_SUFFIX[fmt]}" for fmt in formats}
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        targets = {formats[0]: out}
+    for fmt, target in targets.items():
+        target.write_text(tables[fmt], encoding="utf-8")
+        print(f"wrote {target}")
+    return 0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``table`` subcommand to ``subparsers`` (from ``add_subparsers``) and return its parser.
+
+    The parser's default ``func`` is ``run_table``.
+    """
+    parser = subparsers.add_parser(
+        "table",
+        help="comparison tables (Markdown, CSV, LaTeX) from results files",
+        description="One row per results file, in the layout of CaT's Table 1; summaries are recomputed from the route records.",
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help=f"a {RESULTS_FILE} or a folder holding one")
+    parser.add_argument("--format", default="markdown", choices=(*TABLE_FORMATS, "all"), help="table format (default: markdown)")
+    parser.add_argument("--labels", nargs="+", default=None, metavar="LABEL", help="Method of each row, one per PATH, given after the PATHs (default: the agent)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        metavar="FILE_OR_DIR",
+        help="write to this file, or into this folder as table.md/.csv/.tex (needed by --format all); default: print",
+    )
+    parser.set_defaults(func=run_table)
+    return parser

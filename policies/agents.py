@@ -1,0 +1,45 @@
+"""The one interface every benchmark agent implements, and loading agents by name.
+
+An agent has ``name``, ``observation`` (which env observation it needs: ``none``
+for privileged agents that read ``env.unwrapped`` themselves, ``teacher``,
+``student`` or ``both``), ``reset(env)`` at the start of each route and
+``act(env, obs) -> [steer, acceleration]`` every tick. Learned agents add
+themselves to ``AGENTS`` (``name -> "module:factory"``); the factory takes the
+keyword arguments of ``load_agent`` (``checkpoint`` for trained ones).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Protocol
+
+import numpy as np
+
+OBSERVATIONS = ("none", "teacher", "student", "both")
+
+
+class Agent(Protocol):
+    name: str
+    observation: str
+
+    def reset(self, env) -> None: ...
+
+    def act(self, env, obs: Any = None) -> np.ndarray: ...
+
+
+AGENTS: dict[str, str] = {
+    "expert": "policies.expert:Expert",
+    "route_follower": "policies.route_follower:RouteFollower",
+}
+"""Agents by name; ``route_follower`` is the naive constant-speed lane follower."""
+
+
+def load_agent(name: str, **kwargs) -> Agent:
+    """An agent by name (ValueError lists the names); ``kwargs`` go to its factory."""
+    if name not in AGENTS:
+        raise ValueError(f"unknown agent {name!r}; valid agents: {', '.join(sorted(AGENTS))}")
+    module, factory = AGENTS[name].split(":")
+    agent = getattr(importlib.import_module(module), factory)(**kwargs)
+    if getattr(agent, "observation", None) not in OBSERVATIONS:
+        raise ValueError(f"agent {name!r} declares observation {getattr(agent, 'observation', None)!r}; expected one of {OBSERVATIONS}")
+    return agent

@@ -1,0 +1,91 @@
+"""PID control, and the waypoint controller shared by every waypoint-predicting agent.
+
+``WaypointController`` turns 10 ego-frame waypoints (x forward, y left, metres,
+0.25 s apart) into the env action ``[steer, acceleration]`` (steer > 0 turns right,
+acceleration > 0 throttle, < 0 brake). Gains and rules follow the LAV / CaT agents
+(REFERENCE.md): turn PID 1.0 / 0.5 / 0.2 on the angle to an aim waypoint (degrees
+/ 90), speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
+0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
+the mean step is under 0.2 m, and a creep rule after a long stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+WAYPOINT_SPACING_S = 0.25
+NUM_WAYPOINTS = 10
+
+
+class PID:
+    """PID with a windowed integral (the mean of the last ``window`` errors)."""
+
+    def __init__(self, kp: float, ki: float, kd: float, window: int = 40):
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self._errors: deque[float] = deque([0.0] * window, maxlen=window)
+
+    def reset(self) -> None:
+        for i in range(len(self._errors)):
+            self._errors[i] = 0.0
+
+    def step(self, error: float) -> float:
+        self._errors.append(float(error))
+        integral = sum(self._errors) / len(self._errors)
+        derivative = self._errors[-1] - self._errors[-2]
+        return self.kp * error + self.ki * integral + self.kd * derivative
+
+
+class WaypointController:
+    """Waypoints (10, 2) in the ego frame and the ego speed -> ``[steer, acceleration]``."""
+
+    def __init__(self, turn_gains=(1.0, 0.5, 0.2), speed_gains=(5.0, 0.5, 1.0), window: int = 40, max_throttle: float = 0.8,
+                 max_speed_mps: float = 35.0 / 3.6, aim_index: int = 3, brake_step_m: float = 0.2, creep_after_s: float = 20.0,
+                 creep_speed_mps: float = 1.0, creep_for_s: float = 1.5, dt_s: float = 0.1):
+        self.turn = PID(*turn_gains, window=window)
+        self.speed = PID(*speed_gains, window=window)
+        self.max_throttle = max_throttle
+        self.max_speed_mps = max_speed_mps
+        self.aim_index = aim_index
+        self.brake_step_m = brake_step_m
+        self.creep_after_s, self.creep_speed_mps, self.creep_for_s = creep_after_s, creep_speed_mps, creep_for_s
+        self.dt_s = dt_s
+        self._stopped_s = 0.0
+        self._creep_left_s = 0.0
+
+    def reset(self) -> None:
+        self.turn.reset()
+        self.speed.reset()
+        self._stopped_s = 0.0
+        self._creep_left_s = 0.0
+
+    def control(self, waypoints: np.ndarray, speed_mps: float) -> np.ndarray:
+        wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+        if wp.shape[0] < 2 or not np.isfinite(wp).all():
+            raise ValueError(f"waypoints must be a finite (N >= 2, 2) array, got shape {np.shape(waypoints)}")
+        steps = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), wp]), axis=0), axis=1)
+        mean_step = float(steps.mean())
+        desired = min(mean_step / WAYPOINT_SPACING_S, self.max_speed_mps)
+        # creep: after a long stop with waypoints that barely move, roll forward a little
+        if speed_mps < 0.1:
+            self._stopped_s += self.dt_s
+        else:
+            self._stopped_s = 0.0
+        if self._stopped_s > self.creep_after_s:
+            self._creep_left_s, self._stopped_s = self.creep_for_s, 0.0
+        if self._creep_left_s > 0.0:
+            self._creep_left_s -= self.dt_s
+            desired = max(desired, self.creep_speed_mps)
+        brake = desired < self.brake_step_m / WAYPOINT_SPACING_S and self._creep_left_s <= 0.0
+        aim = wp[min(self.aim_index, len(wp) - 1)]
+        if np.hypot(*aim) < 1.0:
+            aim = wp[-1]
+        angle = math.degrees(math.atan2(aim[1], aim[0])) / 90.0 if np.hypot(*aim) > 0.5 else 0.0
+        steer_left = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        if brake:
+            self.speed.step(desired - speed_mps)
+            return np.array([-steer_left, -1.0], dtype=np.float32)
+        throttle = float(np.clip(self.speed.step(desired - speed_mps), -1.0, self.max_throttle))
+        return np.array([-steer_left, throttle], dtype=np.float32)
