@@ -22,6 +22,27 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+    from cat_gym.benchmark.table import make_table
+
+    routes = None
+    if args.routes:
+        routes = []
+        for part in args.routes.split(","):
+            if ":" in part:
+                a, b = part.split(":")
+                routes.extend(range(int(a), int(b)))
+            else:
+                routes.append(int(part))
+    cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=args.out, workers=args.workers, seed=args.seed,
+                     checkpoint=args.checkpoint, routes=routes)
+    results = evaluate(cfg)
+    print(make_table([results], "markdown"))
+    print(f"results: {args.out}/results.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cat-gym", description="cat-gym: CaT-style privileged-to-sensorimotor driving on a CPU")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -41,8 +62,24 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--town", default="Town05")
     bench.add_argument("--out", default=None, help="write the results as JSON to this file")
     bench.set_defaults(func=_bench)
+    ev = sub.add_parser("evaluate", help="run an agent over a route suite (closed loop, resumable)")
+    ev.add_argument("--agent", default="expert", help="agent name (expert, route_follower, ...) or module:factory")
+    ev.add_argument("--suite", default="quick", help="train, longest6, town0205 or quick")
+    ev.add_argument("--repetitions", type=int, default=1, help="repetitions of the suite (traffic seeds)")
+    ev.add_argument("--out", default="runs/evaluate", help="output folder (records.jsonl, results.json); rerun to resume")
+    ev.add_argument("--workers", type=int, default=max(1, min(2, _cpus())), help="worker processes")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--checkpoint", default=None, help="checkpoint of a trained agent")
+    ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
+    ev.set_defaults(func=_evaluate)
     add_table_parser(sub)
     return parser
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,113 @@
+"""cat-gym evaluate: results format, resuming after a kill, crashing agents."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import cat_gym  # noqa: F401
+from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+from cat_gym.benchmark.table import make_table
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class CrashingAgent:
+    """Drives like the naive follower, then raises on its 30th tick of route 1."""
+
+    name = "crashing"
+    observation = "none"
+
+    def __init__(self):
+        from policies.route_follower import RouteFollower
+
+        self.inner = RouteFollower()
+        self.ticks = 0
+        self.routes = 0
+
+    def reset(self, env):
+        self.ticks = 0
+        self.routes += 1
+
+    def act(self, env, obs=None):
+        self.ticks += 1
+        if self.routes == 2 and self.ticks == 30:
+            raise RuntimeError("agent exploded")
+        return self.inner.act(env)
+
+
+def test_results_file_matches_the_contract(tmp_path):
+    results = evaluate(EvalConfig(agent="expert", suite="quick", routes=[0, 2], out=str(tmp_path / "ev")), progress=False)
+    on_disk = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert on_disk["routes"] == results["routes"]
+    assert {"agent", "suite", "repetitions", "routes", "summary"} <= set(on_disk)
+    assert len(on_disk["routes"]) == 2
+    for record in on_disk["routes"]:
+        assert {"route", "town", "weather", "repetition", "length_m", "driven_m", "outside_lane_pct", "rc", "is", "ds", "status", "infractions"} <= set(record)
+    summary = on_disk["summary"]
+    assert {"ds_mean", "ds_std", "rc_mean", "rc_std", "is_mean", "is_std", "km_driven", "per_km"} <= set(summary)
+    assert set(summary["per_km"]) == {"ped", "veh", "lc", "red", "or", "dev", "to", "blk"}
+    assert "| expert |" in make_table([on_disk], "markdown")
+
+
+def test_a_crashing_agent_is_recorded_not_fatal(tmp_path):
+    results = evaluate(EvalConfig(agent="test_evaluate:CrashingAgent", suite="quick", routes=[0, 1, 2], out=str(tmp_path / "crash")), progress=False)
+    statuses = [r["status"] for r in results["routes"]]
+    assert len(statuses) == 3
+    assert statuses[1] == "failed" and statuses[0] != "failed" and statuses[2] != "failed"
+    failed = results["routes"][1]
+    assert failed["ds"] == 0.0 and "agent exploded" in failed["error"]
+    assert failed["rc"] < 100.0
+
+
+def _run_cli(out, extra=()):
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "cat_gym.cli", "evaluate", "--agent", "expert", "--suite", "quick", "--repetitions", "2", "--workers", "1",
+           "--out", str(out), *extra]
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _routes(path):
+    data = json.loads((Path(path) / "results.json").read_text())
+    return sorted(data["routes"], key=lambda r: (r["repetition"], r["route"]))
+
+
+def test_evaluate_resumes_after_a_kill_with_the_same_results(tmp_path):
+    full = _run_cli(tmp_path / "full")
+    killed = _run_cli(tmp_path / "killed")
+    records = tmp_path / "killed" / "records.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if records.exists() and len(records.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.2)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    done_before = len(records.read_text().splitlines())
+    assert 1 <= done_before < 8, "the kill came too late to test resuming"
+    resumed = _run_cli(tmp_path / "killed")
+    assert resumed.wait(timeout=600) == 0
+    assert full.wait(timeout=600) == 0
+    kept = [json.loads(line) for line in records.read_text().splitlines()]
+    assert len(kept) == 8, "resuming must run only the routes that were not finished"
+    a, b = _routes(tmp_path / "full"), _routes(tmp_path / "killed")
+    assert a == b
+    assert len({r["repetition"] for r in a}) == 2
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    evaluate(EvalConfig(agent="expert", suite="quick", routes=[0], out=str(tmp_path / "ev")), progress=False)
+    with pytest.raises(ValueError, match="other settings"):
+        evaluate(EvalConfig(agent="route_follower", suite="quick", routes=[0], out=str(tmp_path / "ev")), progress=False)
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="valid suites"):
+        evaluate(EvalConfig(suite="nope"), progress=False)
+    with pytest.raises(ValueError, match="outside suite"):
+        evaluate(EvalConfig(suite="quick", routes=[99]), progress=False)

@@ -1,0 +1,153 @@
+"""The privileged expert, the waypoint controller, the suites and scenarios."""
+
+import math
+
+import numpy as np
+import pytest
+
+import cat_gym  # noqa: F401
+from cat_gym.benchmark.suites import Scenario, get_suite
+from cat_gym.envs.urban import CatUrbanEnv
+from cat_gym.world.state import LIGHT_GREEN, LIGHT_RED
+from policies.agents import load_agent
+from policies.controller import PID, WaypointController
+from policies.expert import Expert
+
+
+def drive(env, agent, max_ticks=5000, each=None):
+    info = {}
+    for _ in range(max_ticks):
+        obs, _, terminated, truncated, info = env.step(agent.act(env))
+        if each is not None:
+            each(env, agent)
+        if terminated or truncated:
+            break
+    return info
+
+
+def test_expert_completes_a_short_route_without_infractions():
+    env = CatUrbanEnv(town="Town02", traffic="regular")
+    env.reset(seed=0, options={"route": 0})
+    expert = load_agent("expert")
+    expert.reset(env)
+    info = drive(env, expert)
+    score = info["score"]
+    assert score["status"] == "completed" and score["rc"] == 100.0
+    assert score["infractions"] == [] and score["ds"] == 100.0
+
+
+def _approach_light(town="Town02"):
+    """An empty town, a route through a signalised junction, and the stop line's index."""
+    env = CatUrbanEnv(town=town, traffic="empty")
+    for r in range(40):
+        env.reset(seed=0, options={"route": r})
+        route, t = env.route, env.world.town
+        lanes = route.lane
+        for k in range(20, len(lanes) - 1):
+            if lanes[k + 1] != lanes[k] and t.lane_light[lanes[k]] >= 0:
+                return env, int(t.lane_light[lanes[k]]), k
+    raise AssertionError("no route with a traffic light")
+
+
+def test_expert_stops_at_a_red_light_and_goes_on_green():
+    env, light, stop_index = _approach_light()
+    expert = Expert()
+    expert.reset(env)
+    lights = env.world.lights
+    original = lights.update
+
+    def forced(t, state=[LIGHT_RED]):  # noqa: B006 - the list is the switch
+        out = original(t).copy()
+        out[light] = state[0]
+        lights.state = out
+        return out
+
+    lights.update = forced
+    for _ in range(600):
+        env.step(expert.act(env))
+    ego_index = env.tracker.index
+    assert env.world.ego[3] < 0.05, "the expert does not stand at the red light"
+    assert ego_index < stop_index, "the expert stopped past the stop line"
+    assert stop_index - ego_index < 8, "the expert stopped far before the stop line"
+    assert not any(r["kind"] == "red_light" for r in env.scorer.infractions)
+    forced.__defaults__[0][0] = LIGHT_GREEN
+    for _ in range(150):
+        env.step(expert.act(env))
+    assert env.tracker.index > stop_index + 5, "the expert does not go on green"
+
+
+def test_expert_stops_for_a_crossing_pedestrian():
+    env = CatUrbanEnv(town="Town02", traffic="empty", num_pedestrians=5, sudden_crossings=False)
+    env.reset(seed=1, options={"route": 2, "scenarios": (Scenario("pedestrian_crossing", 60.0, 1, False, trigger_m=20.0),)})
+    expert = Expert()
+    expert.reset(env)
+    braked = []
+
+    def watch(env, agent):
+        braked.append(agent.info["hazard"] == "pedestrian")
+
+    info = drive(env, expert, max_ticks=900, each=watch)
+    assert env.scenarios.fired, "the scenario did not fire"
+    assert any(braked), "the expert never braked for the crossing pedestrian"
+    assert not any(r["kind"] == "pedestrian" for r in env.scorer.infractions)
+    assert info["route_completion"] > 50.0
+
+
+def test_waypoint_controller_follows_straight_and_curved_waypoints():
+    ctrl = WaypointController()
+    straight = np.stack([np.arange(1, 11) * 1.5, np.zeros(10)], axis=1)  # 6 m/s
+    action = ctrl.control(straight, speed_mps=2.0)
+    assert abs(action[0]) < 1e-6 and action[1] > 0.3
+    ctrl.reset()
+    left = np.stack([np.arange(1, 11) * 1.5, 0.05 * (np.arange(1, 11) * 1.5) ** 2], axis=1)
+    assert ctrl.control(left, 6.0)[0] < -0.05  # steer > 0 is right: left curve -> negative
+    ctrl.reset()
+    stop = np.zeros((10, 2)) + np.linspace(0, 0.5, 10)[:, None] * [1, 0]
+    assert ctrl.control(stop, 5.0)[1] == -1.0
+    with pytest.raises(ValueError):
+        ctrl.control(np.full((10, 2), np.nan), 1.0)
+
+
+def test_pid_windowed_integral():
+    pid = PID(1.0, 1.0, 0.0, window=4)
+    outs = [pid.step(1.0) for _ in range(6)]
+    assert outs[0] == pytest.approx(1.25) and outs[-1] == pytest.approx(2.0)
+
+
+def test_suites_are_fixed_by_code():
+    quick = get_suite("quick")
+    assert len(quick) >= 3
+    longest6 = get_suite("longest6")
+    assert len(longest6) == 36
+    assert len({s.weather for s in longest6}) == 36, "longest6 routes must each have their own weather"
+    assert {s.town for s in longest6} == {f"Town0{i}" for i in range(1, 7)}
+    assert all(s.traffic == "dense" for s in longest6)
+    assert sum(len(s.scenarios) for s in longest6) > 36
+    assert any(sc.behind_parked_car for s in longest6 for sc in s.scenarios)
+    assert len(get_suite("train")) == 3200
+    assert {s.town for s in get_suite("town0205")} == {"Town02", "Town05"}
+    a, b = longest6[7].build_route(), longest6[7].build_route()
+    np.testing.assert_array_equal(a.points, b.points)
+    assert 900.0 <= a.length_m <= 2000.0
+    with pytest.raises(ValueError, match="quick"):
+        get_suite("nope")
+
+
+def test_unknown_agent_and_scenario_are_rejected():
+    with pytest.raises(ValueError, match="expert"):
+        load_agent("teacher_that_does_not_exist")
+    env = CatUrbanEnv(town="Town02", traffic="empty")
+    with pytest.raises(ValueError, match="pedestrian_crossing"):
+        env.reset(seed=0, options={"route": 0, "scenarios": (Scenario("meteor", 10.0),)})
+
+
+def test_naive_follower_runs_red_lights_and_collides_where_the_expert_does_not():
+    env = CatUrbanEnv(town="Town05", traffic="dense")
+    kinds = set()
+    for r in range(3):
+        env.reset(seed=r, options={"route": r})
+        follower = load_agent("route_follower")
+        info = drive(env, follower, max_ticks=3000)
+        kinds |= {i["kind"] for i in info["infractions"]}
+    assert {"red_light", "vehicle"} <= kinds
+    assert math.isfinite(info["route_completion"])
