@@ -11,7 +11,8 @@ from cat_gym.benchmark.table import add_parser as add_table_parser
 def _demo(args: argparse.Namespace) -> int:
     from cat_gym.demo import DemoConfig, run_demo
 
-    run_demo(DemoConfig(out=args.out, town=args.town, route=args.route, traffic=args.traffic, seed=args.seed, max_steps=args.max_steps))
+    run_demo(DemoConfig(out=args.out, suite=args.suite, video_route=args.video_route, workers=args.workers, seed=args.seed,
+                        max_steps=args.max_steps, preset=args.preset))
     return 0
 
 
@@ -48,12 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="the main job on embedded defaults")
-    demo.add_argument("--out", default="runs/demo", help="output folder (video, score record)")
-    demo.add_argument("--town", default="Town05")
-    demo.add_argument("--route", type=int, default=0, help="training route index of the town")
-    demo.add_argument("--traffic", default="dense", choices=("empty", "regular", "dense"))
+    demo.add_argument("--out", default="runs/demo", help="output folder (evaluations, table, video, score record)")
+    demo.add_argument("--suite", default="quick", help="suite the agents are evaluated on")
+    demo.add_argument("--video-route", type=int, default=2, help="position in the suite of the filmed route")
+    demo.add_argument("--workers", type=int, default=2)
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--max-steps", type=int, default=1500, help="at most this many 0.1 s ticks")
+    demo.add_argument("--max-steps", type=int, default=1500, help="at most this many 0.1 s ticks of the filmed drive")
+    demo.add_argument("--preset", default="paper", choices=("paper", "cpu"), help="camera size of the filmed drive")
     demo.set_defaults(func=_demo)
 
     bench = sub.add_parser("bench", help="simulator throughput against highway-env")
