@@ -153,10 +153,10 @@ class Expert:
     observation = "none"
     """Reads the world itself; needs no rendered observation."""
 
-    def __init__(self, cruise_mps: float = CRUISE_MPS, steer_gains=(2.5, 1.5, 0.6), speed_gains=(5.0, 0.5, 1.0), max_throttle: float = 0.75):
+    def __init__(self, cruise_mps: float = CRUISE_MPS, steer_gains=(1.45, 0.85, 0.35), speed_gains=(5.0, 0.5, 1.0), max_throttle: float = 0.75):
         self.cruise_mps = cruise_mps
-        # gains of TransFuser's autopilot (1.25 / 0.75 / 0.3 on angle / 90 deg) doubled:
-        # its unit steer turns the wheels 70 degrees, ours 35
+        # gains of TransFuser's autopilot (1.25 / 0.75 / 0.3 on angle / 90 deg) x 70 / 60:
+        # its unit steer turns the wheels about 70 degrees, ours 60
         self.turn = PID(*steer_gains, window=20)
         self.speed = PID(*speed_gains, window=40)
         self.max_throttle = max_throttle

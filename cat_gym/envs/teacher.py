@@ -23,7 +23,7 @@ class CatUrbanTeacherEnv(CatUrbanEnv):
 
     ## Action Space
     ``Box(-1, 1, (2,), float32)``: ``[steer, acceleration]``. Steer > 0 turns right
-    (CARLA's convention), full lock is 35 degrees of front-wheel angle.
+    (CARLA's convention), full lock is 60 degrees of front-wheel angle.
     Acceleration > 0 is throttle (up to 4 m/s^2 from standstill), < 0 brake (up to
     8 m/s^2). Out-of-range values are clipped; NaN, inf or a wrong shape raise
     ``ValueError``. ``info["control"]`` reports the applied throttle, steer, brake.

@@ -22,8 +22,10 @@ from cat_gym.world.state import DT_S
 
 EGO_LENGTH_M = 4.9
 EGO_WIDTH_M = 2.1
-MAX_STEER_RAD = np.deg2rad(35.0)
-"""Front-wheel angle at steer = +-1."""
+MAX_STEER_RAD = np.deg2rad(60.0)
+"""Front-wheel angle at steer = +-1: highway-env's ``ControlledVehicle.MAX_STEERING_ANGLE``
+(pi / 3). With highway-env's equations (the whole length as wheelbase) this turns on
+a 3.7 m radius; at 35 degrees it was 7.4 m, wider than many junction turns."""
 MAX_THROTTLE_ACCEL_MPS2 = 4.0
 """Acceleration at full throttle from standstill."""
 MAX_BRAKE_DECEL_MPS2 = 8.0
