@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from cat_gym.benchmark.table import add_parser as add_table_parser
@@ -27,21 +28,35 @@ def _evaluate(args: argparse.Namespace) -> int:
     from cat_gym.benchmark.evaluate import EvalConfig, evaluate
     from cat_gym.benchmark.table import make_table
 
-    routes = None
-    if args.routes:
-        routes = []
-        for part in args.routes.split(","):
-            if ":" in part:
-                a, b = part.split(":")
-                routes.extend(range(int(a), int(b)))
-            else:
-                routes.append(int(part))
+    routes = _parse_routes(args.routes)
     cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=args.out, workers=args.workers, seed=args.seed,
                      checkpoint=args.checkpoint, routes=routes)
     results = evaluate(cfg)
     print(make_table([results], "markdown"))
     print(f"results: {args.out}/results.json")
     return 0
+
+
+def _parse_routes(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    routes: list[int] = []
+    for part in text.split(","):
+        if ":" in part:
+            a, b = part.split(":")
+            routes.extend(range(int(a), int(b)))
+        else:
+            routes.append(int(part))
+    return routes
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from cat_gym.data.collect import CollectConfig, collect
+
+    summary = collect(CollectConfig(suite=args.suite, out=args.out, workers=args.workers, agent=args.agent, seed=args.seed,
+                                    weather_every=args.weather_every, routes=_parse_routes(args.routes)))
+    print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
+    return 1 if summary["errors"] else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,6 +89,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoint", default=None, help="checkpoint of a trained agent")
     ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
     ev.set_defaults(func=_evaluate)
+    co = sub.add_parser("collect", help="drive the expert over a suite and write scene logs (resumable)")
+    co.add_argument("--suite", default="train")
+    co.add_argument("--out", default="data/train", help="folder of the scene logs (one .h5 per route)")
+    co.add_argument("--workers", type=int, default=max(1, min(2, _cpus())))
+    co.add_argument("--agent", default="expert", help="a privileged agent")
+    co.add_argument("--seed", type=int, default=0)
+    co.add_argument("--weather-every", type=int, default=20, help="ticks between weather changes (0: never)")
+    co.add_argument("--routes", default=None, help="only these suite positions, e.g. 0:100")
+    co.set_defaults(func=_collect)
     add_table_parser(sub)
     return parser
 

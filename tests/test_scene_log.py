@@ -129,6 +129,10 @@ def test_dataset_items_are_tensors_with_labels(round_trip):
     assert (item["waypoints"][1:, 0] > item["waypoints"][:-1, 0]).all()
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True, num_workers=2)))
     assert batch["rgb_left"].shape == (4, 3, 90, 160) and batch["waypoints"].shape == (4, 10, 2)
+    for bad, match in (({"observation": "lidar"}, "observation"), ({"preset": "huge"}, "preset"), ({"weather_override": "Sunny"}, "weather"),
+                       ({"bev_size": 4}, "bev_size"), ({"bev_channels": "all"}, "bev_channels")):
+        with pytest.raises(ValueError, match=match):
+            SceneLogDataset(path, **bad)
 
 
 # -- logs of a hand-made world state ---------------------------------------------------------------
@@ -146,7 +150,7 @@ class _ScriptedEnv:
         self.weather = "ClearNoon"
         self.world = SimpleNamespace(town=SimpleNamespace(name="Town02"), history=deque(maxlen=16))
         self.tracker = SimpleNamespace(index=0)
-        self._command = LANEFOLLOW
+        self.observed_command = LANEFOLLOW
         self.tick = -1
         self.step()
 
@@ -163,7 +167,7 @@ class _ScriptedEnv:
         self.world.history.append(snap)
         self.world.ego = snap.ego
         self.tracker.index = int(self.speed_mps * t)
-        self._goal_ego = np.array([30.0 - self.tick, 0.5], np.float32)
+        self.observed_goal = np.array([30.0 - self.tick, 0.5], np.float32)
 
 
 def _write_scripted(path, ticks: int, **kw) -> _ScriptedEnv:
@@ -227,13 +231,24 @@ def test_writer_rejects_missed_ticks_and_bad_calls(tmp_path):
         env.step()
         with pytest.raises(ValueError, match="pass the action"):
             log.append(env)
+        with pytest.raises(ValueError, match="steer, acceleration"):
+            log.append(env, [0.0, 0.0, 1.0])
+        with pytest.raises(ValueError, match="label names"):
+            log.append(env, [0.0, 0.0], {"waypoints": 1.0})
+        log.append(env, [0.1, 0.2], {"target_speed": 5.0})  # a rejected call wrote nothing
         env.step()
-        with pytest.raises(ValueError, match="expected tick 1"):
+        with pytest.raises(ValueError, match="keep the names"):
             log.append(env, [0.0, 0.0])
-        log.discard()
+        env.step()
+        with pytest.raises(ValueError, match="expected tick 2"):
+            log.append(env, [0.0, 0.0], {"target_speed": 5.0})
+    with SceneLog(tmp_path / "a.h5") as log:
+        assert len(log) == 2 and np.array_equal(log.action(0), np.array([0.1, 0.2], np.float32))
+        assert log.labels(0) == {"target_speed": 5.0} and np.isnan(log.labels(1)["target_speed"])
+        _assert_same_snapshot(env.world.history[-3], log.snapshot(1))
     with pytest.raises(ValueError, match="town"):
         SceneLogWriter(tmp_path / "b.h5", "Town05", env.route)
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
 
 
 def test_dense_town05_tick_is_small_on_disk(tmp_path):

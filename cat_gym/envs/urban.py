@@ -19,7 +19,7 @@ from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.scenarios import ScenarioRunner
 from cat_gym.envs.settings import EnvSettings, parse_settings
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import BevRenderer
+from cat_gym.sensors.bev import ROUTE_MAX_POINTS, BevRenderer
 from cat_gym.sensors.camera import CAMERA_NAMES, Camera, CameraRenderer, make_rig
 from cat_gym.sensors.colorize import colorize_bev
 from cat_gym.sensors.weather_look import weather_look
@@ -120,7 +120,7 @@ class CatUrbanEnv(gym.Env):
 
     def _route_ahead(self) -> np.ndarray:
         i = self.tracker.index
-        return self.route.points[i : i + 80]
+        return self.route.points[i : i + ROUTE_MAX_POINTS]
 
     def _observation(self) -> dict[str, Any]:
         return {
@@ -183,6 +183,16 @@ class CatUrbanEnv(gym.Env):
         self._needs_reset = False
         self._last_control = {"throttle": 0.0, "steer": 0.0, "brake": 0.0}
         return self._observation(), self._info()
+
+    @property
+    def observed_goal(self) -> np.ndarray:
+        """The goal of the last observation: (2,) float32, ego frame, with GNSS noise."""
+        return self._goal_ego
+
+    @property
+    def observed_command(self) -> int:
+        """The command of the last observation."""
+        return int(self._command)
 
     def set_weather(self, name: str) -> None:
         """Change the weather x daylight (cameras only) from the next observation on;

@@ -43,6 +43,8 @@ import cv2
 import numpy as np
 from numba import njit
 
+from collections import OrderedDict
+
 from cat_gym.sensors.town_texture import town_texture
 from cat_gym.sensors.weather_look import WeatherLook, weather_look
 from cat_gym.world.state import (
@@ -65,6 +67,9 @@ MAX_BUILDING_DISTANCE_M = 120.0
 HAZE_LUT_STEP_M = 0.25
 HAZE_LUT_SIZE = 2048
 RAIN_PATTERNS = 4
+LOOK_CACHE_BYTES = 96 * 2**20
+"""Memory for the per-weather sky and ground-light images kept per process (all 36
+weathers fit at the cpu size, about 40 at the paper size)."""
 
 
 # ---------------------------------------------------------------------------------
@@ -845,6 +850,8 @@ def _finish(image, out, n, rain_pixel, rain_alpha, rain_rgb):
 # ---------------------------------------------------------------------------------
 # the renderer
 
+_LOOK_CACHE: "OrderedDict[tuple, list]" = OrderedDict()
+
 
 @dataclass(frozen=True)
 class _ViewLook:
@@ -870,7 +877,8 @@ class CameraRenderer:
     def __init__(self, town: TownMap, size: tuple[int, int] = (480, 270), weather: str = "ClearNoon", rig: Mapping | None = None):
         self.town = town
         self.size = (int(size[0]), int(size[1]))
-        self.cameras = make_rig(self.size, rig)
+        self._rig = check_rig(rig)
+        self.cameras = make_rig(self.size, self._rig)
         self.texture = town_texture(town)
         self.props = _town_props(town)
         self._levels = [self.texture.level_image(i) for i in range(self.texture.levels)]
@@ -900,9 +908,19 @@ class CameraRenderer:
         self.look: WeatherLook = weather_look(name)
         self.weather = name
         if name not in self._looks:
-            if len(self._looks) >= 6:
-                self._looks.pop(next(iter(self._looks)))
-            self._looks[name] = [self._view_look(cam, geo, self.look) for cam, geo in zip(self.cameras, self._geometry)]
+            # the looks depend on the rig, the image size and the weather, not on the town:
+            # kept per process for every renderer, least recently used dropped past a budget
+            key = (self.size, tuple(sorted(self._rig.items())), name)
+            views = _LOOK_CACHE.get(key)
+            if views is None:
+                views = [self._view_look(cam, geo, self.look) for cam, geo in zip(self.cameras, self._geometry)]
+                _LOOK_CACHE[key] = views
+                nbytes = sum(v.sky.nbytes + v.gain.nbytes + v.add.nbytes for v in views)
+                while len(_LOOK_CACHE) > max(6, LOOK_CACHE_BYTES // max(nbytes, 1)):
+                    _LOOK_CACHE.popitem(last=False)
+            else:
+                _LOOK_CACHE.move_to_end(key)
+            self._looks = {name: views}
         look = self.look
         steps = (np.arange(HAZE_LUT_SIZE) + 0.5) * HAZE_LUT_STEP_M
         haze = 1.0 - np.exp(-steps / look.haze_distance_m)
