@@ -70,6 +70,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -92,6 +93,10 @@ FORMAT_VERSION = 1
 ROUTE_AHEAD_POINTS = ROUTE_MAX_POINTS
 """Dense route points ahead of the tracker's index given to the BEV (as the envs do)."""
 WAYPOINT_COUNT = 10
+SNAPSHOT_CACHE = 64
+"""Snapshots a ``SceneLog`` keeps decoded."""
+SNAPSHOT_READ_AHEAD = 32
+"""Ticks read at once when a history needs a tick that is not decoded yet."""
 WAYPOINT_SPACING_TICKS = 2.5
 """Waypoint labels: 10 points 0.25 s apart (2.5 ticks of 0.1 s), DESIGN section 5."""
 TICK_CHUNK_ROWS = 256
@@ -467,6 +472,7 @@ class SceneLog:
         self.route = Route(town=self.town, **{name: f["route"][name][()] for name in _ROUTE_FIELDS})
         ticks = f["ticks"]
         self._ticks = {name: ticks[name][()] for name in ticks}
+        self._snapshot_cache: OrderedDict[int, Snapshot] = OrderedDict()
         self._labels = {name: f["labels"][name][()] for name in f["labels"]}
         self._actors = {name: f[group][column] for name, (group, column) in _ACTOR_FIELDS.items()}
         self._blocks = {name: f[group][f"{column}_block"][()] for name, (group, column) in _ACTOR_FIELDS.items()}
@@ -528,9 +534,25 @@ class SceneLog:
 
     def history(self, t: int) -> list[Snapshot]:
         """Snapshots of ticks ``max(0, t - 15) .. t``, oldest first: the live env's
-        ``world.history`` at tick ``t``."""
+        ``world.history`` at tick ``t``.
+
+        The last ``SNAPSHOT_CACHE`` snapshots read are kept, so reading the ticks of a
+        log in order decodes each tick once instead of 16 times."""
         t = self._check(t)
-        return self.snapshots(max(0, t - HISTORY_TICKS + 1), t + 1)
+        first = max(0, t - HISTORY_TICKS + 1)
+        cache = self._snapshot_cache
+        missing = [k for k in range(first, t + 1) if k not in cache]
+        if missing:
+            # read ahead: h5py costs about 0.1 ms a read whatever its size, so in-order
+            # reading pays it once per SNAPSHOT_READ_AHEAD ticks
+            stop = min(self.num_ticks, max(missing[-1] + 1, missing[0] + SNAPSHOT_READ_AHEAD))
+            for k, snap in zip(range(missing[0], stop), self.snapshots(missing[0], stop)):
+                cache[k] = snap
+            while len(cache) > SNAPSHOT_CACHE:
+                cache.popitem(last=False)
+        for k in range(first, t + 1):
+            cache.move_to_end(k)
+        return [cache[k] for k in range(first, t + 1)]
 
     # -- observation inputs -------------------------------------------------------------------
     def route_index(self, t: int) -> int:
