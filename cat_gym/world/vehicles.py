@@ -31,6 +31,7 @@ import numpy as np
 
 from cat_gym.world.state import (
     DT_S,
+    LIGHT_GREEN,
     LIGHT_RED,
     LIGHT_YELLOW,
     VEHICLE_BICYCLE,
@@ -39,15 +40,46 @@ from cat_gym.world.state import (
     VEHICLE_VAN,
     TownMap,
 )
+from cat_gym.world.traffic_lights import YELLOW_S
 
-_KEY = 1.0e5
+_KEY = 1.0e5  # lane stride of the (lane, s) sort key; lanes are far shorter
 EXTRA_SPAWN_OFFSET_M = 18.0
+"""Vehicles beyond the town's spawn points go this far (x 0.5) past one."""
 LANE_CHANGE_EVERY = 10
 """Lane changes are considered every this many ticks (for speed) ..."""
 LANE_CHANGE_PROBABILITY = 0.2
 """... by this fraction of the vehicles (about 2 % of them per tick)."""
 LANE_CHANGE_LATERAL_MPS = 1.0
-"""Vehicles beyond the town's spawn points go this far (x 0.5) past one."""  # lane stride of the (lane, s) sort key; lanes are far shorter
+"""Speed at which the lateral offset left by a lane change fades."""
+YIELD_ZONE_M = 10.0
+"""The head of a lane competes for the junction connector it takes next this far (or its
+comfortable braking distance plus 2 m, if longer) before the stop line."""
+GAP_MARGIN_S = 1.0
+"""A vehicle enters a junction connector only if it would have left each conflict zone
+this long before the first conflicting vehicle that can no longer stop could be there
+(both estimated at full acceleration)."""
+CONFLICT_REACH_M = 2.75
+"""Two connectors' conflict zone: where their centre lines are closer than this."""
+TURN_DELAY_S = (5.0, 2.0, 0.0)
+"""The turn of a head comes this much later when it turns left, right, or goes straight:
+turning traffic lets oncoming and crossing traffic go first, for so long."""
+SNEAK_M = 3.0
+SNEAK_AFTER_S = 1.0
+SNEAK_MARGIN_S = 0.5
+"""A head waiting for its turn this long, within this distance of the stop line, may still
+go on yellow (as if it had waited inside the junction) if at full acceleration it would
+pass the line this long before red."""
+EXIT_CHECK_M = 30.0
+"""The head of a lane checks for room on its exit lane from this far before the stop line."""
+PULL_IN_M = 1.0
+"""How far past the stop line a head waiting for its turn at a green light pulls forward."""
+YIELD_GIVE_UP_S = 20.0
+"""Last resort: after yielding this long a vehicle no longer waits for vehicles in a
+conflicting connector (an ego parked in the junction), only for its turn."""
+
+# why a vehicle braked, per vehicle and tick (``BackgroundTraffic.why``)
+WHY_FREE, WHY_LEADER, WHY_LEADER_AHEAD, WHY_LIGHT, WHY_YIELD, WHY_EXIT_FULL, WHY_OBSTACLE = 0, 1, 2, 3, 4, 5, 6
+WHY_NAMES = ("free", "leader", "leader ahead", "light", "yield", "exit full", "obstacle")
 
 
 @dataclass(frozen=True)
@@ -82,6 +114,10 @@ class BackgroundTraffic:
         self.num_successors = (town.lane_successors >= 0).sum(axis=1)
         self._idm = np.array([params.comfort_accel_mps2, params.comfort_decel_mps2, params.max_decel_mps2,
                               params.min_gap_m, params.time_gap_s, params.delta])
+        self.conflict_zones = _conflict_zones(town.lane_start, town.lane_num_points, town.lane_step_m, town.lane_points,
+                                              town.lane_conflicts, CONFLICT_REACH_M)
+        self._yellow_s = np.zeros(max(len(town.light_lane), 1))
+        self._turn_delay = np.array([TURN_DELAY_S[k] if 0 <= k < 3 else 0.0 for k in town.lane_turn])
         self._alloc(0)
 
     def _lane_max_speed(self) -> np.ndarray:
@@ -123,6 +159,10 @@ class BackgroundTraffic:
         self.size = np.zeros((n, 2))
         self.half_diagonal = np.zeros(n)
         self._gap = np.full(n, np.inf)
+        self._perm = np.arange(n, dtype=np.int64)  # the vehicles in (lane, s) order, kept from tick to tick
+        self.why = np.zeros(n, dtype=np.int8)
+        """What each vehicle braked for on the last tick (``WHY_*``: the nearest of its leader,
+        a stop point or an obstacle; ``WHY_FREE`` when nothing was in reach)."""
         self._tick = 0
 
     @property
@@ -172,6 +212,7 @@ class BackgroundTraffic:
         self.size = np.stack([self.length, self.width], axis=-1)
         self.half_diagonal = 0.5 * np.hypot(self.length, self.width)
         self._tick = 0
+        self._yellow_s[:] = 0.0
         self._update_poses(first=True)
 
     def _choose_next(self, lanes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -222,8 +263,8 @@ class BackgroundTraffic:
         xy, yaw, yaw_rate, pose = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 3))
         self._gap = _traffic_step(
             self.lane, self.s, self.speed, self.cruise, self.length, self.width, self.next_lane, self.wait_s,
-            self.xy, self.yaw, rnd, self.lateral,
-            t.lane_length_m, t.lane_light, self.is_connector, t.lane_conflicts, self.lane_max_speed, t.lane_successors,
+            self.xy, self.yaw, rnd, self.lateral, self.why, self._yellow_s, self._perm,
+            t.lane_length_m, t.lane_light, self.is_connector, t.lane_conflicts, self.conflict_zones, self._turn_delay, self.lane_max_speed, t.lane_successors,
             self.num_successors, t.lane_start, t.lane_num_points, t.lane_step_m, t.lane_points, t.lane_point_yaw,
             light_state, egos, ego_lanes, ego_s, obstacle_xy, self._idm, dt_s, LANE_CHANGE_LATERAL_MPS * dt_s, xy, yaw, yaw_rate, pose,
         )
@@ -233,8 +274,8 @@ class BackgroundTraffic:
 
     def _lane_changes(self, rng: np.random.Generator, gap: np.ndarray, ego_lanes: np.ndarray, ego_s: np.ndarray) -> None:
         t = self.town
-        _lane_change_kernel(self.lane, self.s, self.speed, self.length, self.lateral, self.kind, self.next_lane, gap,
-                            rng.random((self.count, 3)), self.is_connector, t.lane_length_m, t.lane_left, t.lane_right,
+        _lane_change_kernel(self.lane, self.s, self.speed, self.length, self.lateral, self.kind, self.next_lane, self.wait_s, gap,
+                            rng.random((self.count, 3)), self._perm, self.is_connector, t.lane_length_m, t.lane_left, t.lane_right,
                             t.lane_width_m, t.lane_successors, self.num_successors, ego_lanes, ego_s,
                             LANE_CHANGE_PROBABILITY, VEHICLE_BICYCLE)
 
@@ -249,36 +290,64 @@ def _pick_successor(successors, num_succ, lane, u):
 
 
 @numba.njit(cache=True)
-def _lane_order(lane, s, ego_lane, ego_s):
+def _lane_order(lane, s, ego_lane, ego_s, perm):
     """All vehicles, then the egos that are on a lane, sorted by (lane, s): the order,
     the sorted keys ``lane * 1e5 + s`` and ``ego_of``, the ego behind each entry
-    ``n + m`` of the order (``n`` vehicles)."""
+    ``n + m`` of the order (``n`` vehicles). ``perm`` (n,): the vehicles in the order of
+    the last call, sorted again in place (by insertion: from one tick to the next only
+    the few vehicles that changed lanes move far in it)."""
     n = lane.shape[0]
-    m = 0
-    for k in range(ego_lane.shape[0]):
-        if ego_lane[k] >= 0:
-            m += 1
-    key = np.empty(n + m)
-    ego_of = np.empty(m, dtype=np.int64)
+    key = np.empty(n)
     for i in range(n):
         key[i] = lane[i] * _KEY + s[i]
+    for r in range(1, n):
+        p = perm[r]
+        kp = key[p]
+        q = r - 1
+        while q >= 0 and key[perm[q]] > kp:
+            perm[q + 1] = perm[q]
+            q -= 1
+        perm[q + 1] = p
     m = 0
     for k in range(ego_lane.shape[0]):
         if ego_lane[k] >= 0:
-            key[n + m] = ego_lane[k] * _KEY + ego_s[k]
-            ego_of[m] = k
             m += 1
-    order = np.argsort(key)
-    return order, key[order], ego_of
+    ego_of = np.empty(m, dtype=np.int64)
+    ego_key = np.empty(m)
+    ego_rank = np.empty(m, dtype=np.int64)  # the egos' entries n + e, sorted by key
+    m = 0
+    for k in range(ego_lane.shape[0]):
+        if ego_lane[k] >= 0:
+            ego_of[m] = k
+            ego_key[m] = ego_lane[k] * _KEY + ego_s[k]
+            q = m
+            while q > 0 and ego_key[ego_rank[q - 1]] > ego_key[m]:
+                ego_rank[q] = ego_rank[q - 1]
+                q -= 1
+            ego_rank[q] = m
+            m += 1
+    order = np.empty(n + m, dtype=np.int64)
+    sorted_key = np.empty(n + m)
+    iv, ie = 0, 0
+    for r in range(n + m):
+        if ie < m and (iv >= n or ego_key[ego_rank[ie]] < key[perm[iv]]):
+            order[r] = n + ego_rank[ie]
+            sorted_key[r] = ego_key[ego_rank[ie]]
+            ie += 1
+        else:
+            order[r] = perm[iv]
+            sorted_key[r] = key[perm[iv]]
+            iv += 1
+    return order, sorted_key, ego_of
 
 
 @numba.njit(cache=True)
-def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, gap, rnd, is_conn, lane_len, lane_left, lane_right,
+def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, wait_s, gap, rnd, perm, is_conn, lane_len, lane_left, lane_right,
                         lane_width, successors, num_succ, ego_lane, ego_s, probability, bicycle):
     """Lane changes on multi-lane roads (in place): a vehicle held up (gap < 25 m) moves to a
     neighbour lane with at least 8 m more room ahead and a safe gap behind."""
     n = lane.shape[0]
-    order, sorted_key, ego_of = _lane_order(lane, s, ego_lane, ego_s)
+    order, sorted_key, ego_of = _lane_order(lane, s, ego_lane, ego_s, perm)
     total = order.shape[0]
     for i in range(n):
         if rnd[i, 0] >= probability or is_conn[lane[i]] or lateral[i] != 0.0 or kind[i] == bicycle:
@@ -309,25 +378,201 @@ def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, gap, r
             s[i] = s_t
             lateral[i] = -lane_width[target] if go_left else lane_width[target]
             next_lane[i] = _pick_successor(successors, num_succ, target, rnd[i, 2])
+            wait_s[i] = 0.0
 
 
 @numba.njit(cache=True)
-def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, yaw, rnd, lateral,
-                  lane_len, lane_light, is_conn, conflicts, lane_vmax, successors, num_succ,
+def _travel_time(d, v, a, vmax):
+    """Time (s) to cover ``d`` m from speed ``v`` accelerating at ``a`` up to ``vmax`` (0 if d <= 0)."""
+    if d <= 0.0:
+        return 0.0
+    if v >= vmax:
+        return d / vmax
+    t_acc = (vmax - v) / a
+    d_acc = v * t_acc + 0.5 * a * t_acc * t_acc
+    if d <= d_acc:
+        return (math.sqrt(v * v + 2.0 * a * d) - v) / a
+    return t_acc + (d - d_acc) / vmax
+
+
+@numba.njit(cache=True)
+def _conflict_zones(lane_start, lane_num_points, lane_step, points, conflicts, reach):
+    """(L, M, 4) for the ``k``-th conflict ``c`` of connector ``a``: the conflict zone, where
+    their centre lines are closer than ``reach``, as arc lengths ``[from, to]`` on ``a``,
+    then on ``c``."""
+    num_lanes, m = conflicts.shape
+    out = np.zeros((num_lanes, m, 4))
+    for a in range(num_lanes):
+        for k in range(m):
+            c = conflicts[a, k]
+            if c < 0:
+                break
+            out[a, k, 0], out[a, k, 1] = _near_span(a, c, lane_start, lane_num_points, lane_step, points, reach)
+            out[a, k, 2], out[a, k, 3] = _near_span(c, a, lane_start, lane_num_points, lane_step, points, reach)
+    return out
+
+
+@numba.njit(cache=True)
+def _near_span(a, c, lane_start, lane_num_points, lane_step, points, reach):
+    """The first and last arc length on lane ``a`` closer than ``reach`` to a point of lane
+    ``c`` (the whole lane if none is)."""
+    pa, na = lane_start[a], lane_num_points[a]
+    pc, nc = lane_start[c], lane_num_points[c]
+    r2 = reach * reach
+    lo, hi = -1, -1
+    for p in range(na):
+        for q in range(nc):
+            dx = points[pc + q, 0] - points[pa + p, 0]
+            dy = points[pc + q, 1] - points[pa + p, 1]
+            if dx * dx + dy * dy < r2:
+                if lo < 0:
+                    lo = p
+                hi = p
+                break
+    if lo < 0:
+        lo, hi = 0, na - 1
+    return lo * lane_step[a], hi * lane_step[a]
+
+
+@numba.njit(cache=True)
+def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_s, first_on, nxt_same, room, ego_of,
+                 lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ, light_state,
+                 ego, ego_s, idm, dt):
+    """Why the head of each lane stops before the lane's end this tick (``WHY_FREE``: it
+    does not; nor do the vehicles behind a head, whose leader is nearer than the end).
+
+    A red light, or a yellow one that it can still stop for, stops it at the stop line. The
+    head of a lane before a junction connector waits while the exit lane has no room for it
+    (it must not block the junction: it takes another way out if one has room). Within
+    ``YIELD_ZONE_M`` of the line the heads before conflicting connectors take turns, in
+    the order of ``eta - wait + turn delay`` (time to the stop line less the time spent
+    there; heads that can no longer stop comfortably first, by arrival): a head yields to
+    one before it that goes or waits only for its conflict zones to clear. Whoever has its
+    turn still waits until it would have left each conflict zone ``GAP_MARGIN_S`` before a
+    vehicle that cannot stop anymore (in the conflicting connector, or committed to it)
+    can be there. ``first_on``, ``nxt_same``, ``ego_of``: the lane order (see
+    ``_traffic_step``); ``room`` (L,): the room left on each lane for one more vehicle from
+    the junction before it. Adds ``dt`` to ``wait_s`` of the heads competing for a connector."""
+    a_max, b_comf, s0 = idm[0], idm[1], idm[3]
+    n = lane.shape[0]
+    num_lanes = lane_len.shape[0]
+    stop_of = np.zeros(n, dtype=np.int8)
+    comp = np.empty(n, dtype=np.int64)
+    keys = np.empty(n)
+    etas = np.empty(n)
+    m = 0
+    for i in range(n):
+        if nxt_same[i] >= 0:
+            continue
+        li = lane[i]
+        v = speed[i]
+        to_line = lane_len[li] - s[i] - 0.5 * length[i] - 0.5
+        stop = WHY_FREE
+        lt = lane_light[li]
+        if lt >= 0 and to_line > -0.5:
+            st = light_state[lt]
+            if st == LIGHT_RED:
+                stop = WHY_LIGHT
+            elif st == LIGHT_YELLOW and to_line > v * v / (2.0 * b_comf):
+                # a head that has waited for its turn at the line may still go if it passes
+                # the line before red (as if it had waited inside the junction)
+                if not (to_line < SNEAK_M and wait_s[i] >= SNEAK_AFTER_S
+                        and yellow_s[lt] + _travel_time(to_line + 0.5, v, a_max, lane_vmax[li]) + SNEAK_MARGIN_S <= YELLOW_S):
+                    stop = WHY_LIGHT
+        nl = next_lane[i]
+        if nl >= 0 and is_conn[nl] and not is_conn[li] and stop == WHY_FREE:
+            if -0.5 < to_line < EXIT_CHECK_M:
+                need = length[i] + s0
+                if room[successors[nl, 0]] < need:
+                    stop = WHY_EXIT_FULL
+                    if to_line < YIELD_ZONE_M:
+                        k = num_succ[li]
+                        for q in range(k):
+                            alt = successors[li, (int(rnd[i] * k) + q) % k]
+                            if alt != nl and room[successors[alt, 0]] >= need:
+                                nl = alt
+                                next_lane[i] = alt
+                                stop = WHY_FREE
+                                break
+            if stop == WHY_FREE and to_line < max(YIELD_ZONE_M, 2.0 + v * v / (2.0 * b_comf)):
+                eta = _travel_time(max(to_line, 0.0), v, a_max, max(cruise[i] * lane_vmax[li], 0.5))
+                wait_s[i] += dt
+                comp[m] = i
+                etas[m] = eta
+                if v > 1.0 and to_line < v * v / (2.0 * b_comf):  # can no longer stop comfortably
+                    keys[m] = eta - 1.0e6
+                else:
+                    keys[m] = eta - wait_s[i] + turn_delay[nl]
+                m += 1
+        stop_of[i] = stop
+    # the turns, in order; per connector: 1 its head goes, 2 waits for its zones to clear,
+    # 3 goes and cannot stop (arriving at the stop line in ``arrive`` s)
+    state = np.zeros(num_lanes, dtype=np.int8)
+    arrive = np.empty(num_lanes)
+    for r in np.argsort(keys[:m]):
+        i = comp[r]
+        a = next_lane[i]
+        committed = keys[r] < -1.0e5
+        to_line = lane_len[lane[i]] - s[i] - 0.5 * length[i] - 0.5
+        v = speed[i]
+        vmax_i = max(cruise[i] * lane_vmax[a], 0.5)
+        go = 1
+        for k in range(conflicts.shape[1]):
+            c = conflicts[a, k]
+            if c < 0:
+                break
+            if state[c] == 1 or state[c] == 2:
+                go = -1  # not its turn
+                break
+            f = first_on[c]
+            if f < 0 and state[c] != 3:
+                continue
+            t_clear = _travel_time(to_line + 0.5 + zones[a, k, 1] + length[i], v, a_max, vmax_i) + GAP_MARGIN_S
+            t_foe = arrive[c] + zones[a, k, 2] / lane_vmax[c] if state[c] == 3 else np.inf
+            while f >= 0 and t_foe > t_clear:
+                if f < n:
+                    fs, fl, fv = s[f], length[f], speed[f]
+                else:
+                    e = ego_of[f - n]
+                    fs, fl, fv = ego_s[e], ego[e, 4], ego[e, 3]
+                if fs - 0.5 * fl >= zones[a, k, 3]:
+                    break  # past the zone, and so are the ones ahead of it
+                if f < n or wait_s[i] < YIELD_GIVE_UP_S:
+                    t_foe = min(t_foe, _travel_time(zones[a, k, 2] - fs - 0.5 * fl, fv, a_max, lane_vmax[c]))
+                f = nxt_same[f]
+            if t_foe <= t_clear:
+                go = 0  # its zone is not clear in time
+                break
+        if go == 1:
+            state[a] = 3 if committed else 1
+            arrive[a] = etas[r]
+        else:
+            stop_of[i] = WHY_YIELD
+            state[a] = 2 if go == 0 else 0
+    return stop_of
+
+
+@numba.njit(cache=True)
+def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, yaw, rnd, lateral, why, yellow_s, perm,
+                  lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
                   lane_start, lane_num_points, lane_step, points, point_yaw, light_state,
                   ego, ego_lane, ego_s, obstacles, idm, dt, lateral_step, xy_out, yaw_out, yaw_rate_out, pose_out):
     """One tick of all vehicles: leaders, stop points, obstacles, IDM, motion along lanes.
 
-    Updates ``lane, s, speed, next_lane, wait_s`` in place, writes the new poses into
-    ``xy_out, yaw_out, yaw_rate_out`` and returns the gap (m) to what each vehicle
-    followed (inf when free). ``idm`` = [a_max, b_comf, b_max, s0, time_gap, delta];
+    Updates ``lane, s, speed, next_lane, wait_s, why`` and ``yellow_s`` (per light: how long
+    it has been yellow) in place, writes the new poses into ``xy_out, yaw_out,
+    yaw_rate_out`` and returns the gap (m) to what each vehicle followed (inf when free).
+    ``wait_s`` is the time each vehicle has spent as the head of its lane before a junction
+    connector, competing for it. ``idm`` = [a_max, b_comf, b_max, s0, time_gap, delta];
     ``ego`` (E, 6) with ``ego_lane``, ``ego_s`` (E,) as in ``BackgroundTraffic.step``."""
     a_max, b_comf, b_max, s0, time_gap, delta = idm[0], idm[1], idm[2], idm[3], idm[4], idm[5]
+    for k in range(light_state.shape[0]):
+        yellow_s[k] = yellow_s[k] + dt if light_state[k] == LIGHT_YELLOW else 0.0
     inv_2sqrt_ab = 1.0 / (2.0 * math.sqrt(a_max * b_comf))
     n = lane.shape[0]
     num_lanes = lane_len.shape[0]
     num_egos = ego.shape[0]
-    order, _, ego_of = _lane_order(lane, s, ego_lane, ego_s)
+    order, _, ego_of = _lane_order(lane, s, ego_lane, ego_s, perm)
     total = order.shape[0]
     sorted_lane = np.empty(total, dtype=np.int64)
     for r in range(total):
@@ -335,22 +580,44 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
         sorted_lane[r] = lane[i] if i < n else ego_lane[ego_of[i - n]]
     nxt_same = -np.ones(total, dtype=np.int64)
     first_on = -np.ones(num_lanes, dtype=np.int64)
-    occupancy = np.zeros(num_lanes, dtype=np.int64)
+    # room that the vehicles in a junction (or past its stop line) still need on their exit lane
+    demand = np.zeros(num_lanes)
     for r in range(total):
+        i = order[r]
         li = sorted_lane[r]
-        occupancy[li] += 1
         if r == 0 or sorted_lane[r - 1] != li:
-            first_on[li] = order[r]
+            first_on[li] = i
         if r + 1 < total and sorted_lane[r + 1] == li:
-            nxt_same[order[r]] = order[r + 1]
+            nxt_same[i] = order[r + 1]
+        if is_conn[li]:
+            demand[successors[li, 0]] += (length[i] if i < n else ego[ego_of[i - n], 4]) + s0
+        elif i < n and next_lane[i] >= 0 and is_conn[next_lane[i]] and lane_len[li] - s[i] - 0.5 * length[i] - 0.5 <= -0.5:
+            demand[successors[next_lane[i], 0]] += length[i] + s0
+    # room left at the start of each lane for one more vehicle from the junction before it: up
+    # to the rear of its last vehicle where that one would stop braking comfortably, less
+    # what the vehicles in the junction headed for the lane need
+    room = lane_len - demand
+    for x in range(num_lanes):
+        f = first_on[x]
+        if f >= 0:
+            if f < n:
+                room[x] = s[f] - 0.5 * length[f] + speed[f] * speed[f] / (2.0 * b_comf) - demand[x]
+            else:
+                e = ego_of[f - n]
+                room[x] = ego_s[e] - 0.5 * ego[e, 4] + ego[e, 3] * ego[e, 3] / (2.0 * b_comf) - demand[x]
+    stop_of = _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_s, first_on, nxt_same, room, ego_of,
+                           lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
+                           light_state, ego, ego_s, idm, dt)
     gaps = np.empty(n)
     for i in range(n):
         li = lane[i]
         rem = lane_len[li] - s[i]
         gap = np.inf
         lead_v = 0.0
+        cause = WHY_FREE
         j = nxt_same[i]
         if j >= 0:
+            cause = WHY_LEADER
             if j < n:
                 gap = s[j] - s[i] - 0.5 * (length[j] + length[i])
                 lead_v = speed[j]
@@ -366,6 +633,7 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                     break
                 f = first_on[nl]
                 if f >= 0:
+                    cause = WHY_LEADER_AHEAD
                     if f < n:
                         gap = extra + s[f] - 0.5 * (length[f] + length[i])
                         lead_v = speed[f]
@@ -378,29 +646,19 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                     break
                 extra += lane_len[nl]
                 nl = successors[nl, 0]
-        # stop points: red / yellow light at the lane end, yielding before a busy junction
+        # stop points: lights, a full exit, yielding at junctions (see _stop_points)
         to_line = rem - 0.5 * length[i] - 0.5
-        stop = False
-        lt = lane_light[li]
-        if lt >= 0 and to_line > -0.5:
-            st = light_state[lt]
-            if st == LIGHT_RED:
-                stop = True
-            elif st == LIGHT_YELLOW and to_line > speed[i] * speed[i] / (2.0 * b_comf):
-                stop = True
-        nl = next_lane[i]
-        if not stop and nl >= 0 and is_conn[nl] and not is_conn[li] and to_line < 10.0 and wait_s[i] < 8.0:
-            for c in conflicts[nl]:
-                if c < 0:
-                    break
-                if occupancy[c] > 0:
-                    stop = True
-                    break
-        if stop:
+        if stop_of[i] != WHY_FREE:
             g = max(to_line, 0.0)
+            lt = lane_light[li]
+            if stop_of[i] == WHY_YIELD and lt >= 0 and light_state[lt] == LIGHT_GREEN:
+                # on green, a head waiting for its turn pulls forward past the stop line, to
+                # the edge of the junction, and may go later on yellow or red
+                g = max(to_line + 0.5 + min(PULL_IN_M, 0.5 * length[i]) + s0, 0.0)
             if g < gap:
                 gap = g
                 lead_v = 0.0
+                cause = stop_of[i]
         # obstacles in a forward box: the egos and pedestrians on the road
         reach = 8.0 + 2.0 * speed[i]
         have_dir = False
@@ -426,7 +684,9 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 if g < gap:
                     gap = g
                     lead_v = 0.0
+                    cause = WHY_OBSTACLE
         # IDM
+        nl = next_lane[i]
         nl0 = nl if nl >= 0 else li
         vn = lane_vmax[nl0]
         v0 = min(cruise[i] * lane_vmax[li], math.sqrt(vn * vn + 4.0 * max(to_line, 0.0)))
@@ -441,10 +701,10 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             acc -= a_max * q * q
         acc = min(max(acc, -b_max), a_max)
         new_v = max(v + acc * dt, 0.0)
-        wait_s[i] = wait_s[i] + dt if new_v < 0.2 else 0.0
         s[i] += 0.5 * (v + new_v) * dt
         speed[i] = new_v
         gaps[i] = gap
+        why[i] = cause
         # lane transitions, choosing the lane after next at random
         for _ in range(3):
             if s[i] < lane_len[lane[i]]:
@@ -456,6 +716,7 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             s[i] -= lane_len[lane[i]]
             lane[i] = next_lane[i]
             next_lane[i] = _pick_successor(successors, num_succ, lane[i], rnd[i])
+            wait_s[i] = 0.0
     # the lateral offset left by a lane change fades towards the new lane's centre
     for i in range(n):
         if lateral[i] > 0.0:
