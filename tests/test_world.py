@@ -139,6 +139,86 @@ def test_background_traffic_moves_without_piling_up_and_obeys_red_lights():
     assert overlaps / 600 < 0.5  # merges can touch now and then, never pile up
 
 
+@pytest.mark.parametrize("name, bound", [("Town05", 0.4), ("Town06", 0.25)])
+def test_dense_traffic_keeps_flowing(name, bound):
+    """Four minutes of dense traffic: no gridlock grows (the stopped fraction of the last
+    minute stays near that of the first ones and below a bound; the queues at red lights
+    and behind the parked ego remain), and vehicles do not run into each other."""
+    w = _run_world(name)
+    tr = w.traffic
+    stopped, overlaps = [], 0
+    for t in range(2400):
+        w.tick(0.0, -1.0)  # the ego stands still (and may hold up its lane)
+        stopped.append(np.mean(tr.speed < 0.1))
+        if t % 10 == 0:  # pairs of vehicles near each other whose boxes overlap
+            i, j = np.nonzero(np.triu(np.linalg.norm(tr.xy[:, None] - tr.xy[None], axis=-1) < 10.0, 1))
+            c = box_corners(tr.x, tr.y, tr.yaw, tr.length * 0.9, tr.width * 0.9)
+            overlaps += int(boxes_overlap(c[i], c[j]).sum())
+    early, late = np.mean(stopped[300:900]), np.mean(stopped[1800:])
+    assert late < bound and late < early + 0.1, (early, late)
+    assert tr.speed.mean() > 2.0
+    assert overlaps / 240 < 0.3
+
+
+def _green_world(name, vehicles):
+    """A world of ``name`` with ``vehicles`` vehicles, no pedestrians, every light green
+    for good, and the ego far away (off every lane)."""
+    town = load_town(name)
+    w = World(town)
+    w.reset(np.random.default_rng(0), (town.bounds[0] + 5.0, town.bounds[1] + 5.0, 0.0), vehicles, 0)
+    w.lights.update = lambda t_s: w.lights.state
+    w.lights.state[:] = 0
+    return w
+
+
+def _place(tr, k, lane, s, speed, next_lane):
+    tr.lane[k], tr.s[k], tr.speed[k], tr.cruise[k], tr.next_lane[k] = lane, s, speed, 1.0, next_lane
+
+
+def test_conflicting_vehicles_take_turns_at_a_junction():
+    """Two vehicles wait at their stop lines (as for a green light) before crossing junction
+    connectors, a left turn and a straight one: one lets the other go first, neither runs
+    into the other, and both get through."""
+    town = load_town("Town05")
+    conn = np.flatnonzero((town.lane_junction >= 0) & (town.lane_turn == 0))
+    pairs = [(int(a), int(b)) for a in conn for b in town.lane_conflicts[a]
+             if b >= 0 and town.lane_turn[b] == 2 and town.lane_successors[b, 0] != town.lane_successors[a, 0]]
+    for a, b in pairs[:8]:
+        w = _green_world("Town05", 2)
+        tr = w.traffic
+        for v, c in enumerate((a, b)):
+            before = int(town.lane_predecessors[c, 0])
+            _place(tr, v, before, town.lane_length_m[before] - 3.5, 0.0, c)
+        tr._update_poses(first=True)
+        through = np.zeros(2, dtype=bool)
+        for _ in range(200):
+            w.tick(0.0, 0.0)
+            c = box_corners(tr.x, tr.y, tr.yaw, tr.length, tr.width)
+            assert not boxes_overlap(c[0], c[1]), (a, b)
+            through |= np.isin(tr.lane, town.lane_successors[[a, b], 0])
+        assert through.all(), (a, b)
+
+
+def test_vehicles_do_not_enter_a_junction_they_cannot_leave():
+    """The ego stands at the start of the exit lane of a junction connector: a vehicle
+    headed for it does not enter the junction (it waits before the stop line or takes
+    another way out)."""
+    w = _green_world("Town05", 1)
+    town, tr = w.town, w.traffic
+    c = int(np.flatnonzero((town.lane_junction >= 0) & (town.lane_turn == 2))[0])
+    before, exit_lane = int(town.lane_predecessors[c, 0]), int(town.lane_successors[c, 0])
+    pts = town.lane_polyline(exit_lane)
+    w.ego[:3] = (*pts[6], np.arctan2(*(pts[7] - pts[6])[::-1]))  # 3 m into the exit lane
+    w._match_ego(0)
+    assert w.ego_match.lane == exit_lane
+    _place(tr, 0, before, town.lane_length_m[before] - 40.0, 8.0, c)
+    tr._update_poses(first=True)
+    for _ in range(200):
+        w.tick(0.0, -1.0)
+        assert tr.lane[0] != c
+    assert tr.lane[0] != exit_lane
+
+
 def test_pedestrians_walk_and_cross():
     w = _run_world(pedestrians=60, vehicles=0)
     pd = w.pedestrians

@@ -200,7 +200,8 @@ def build_town(spec: TownSpec) -> TownMap:
                     if direction == 1:
                         dphi = -dphi
                     ccw = dphi > 0
-                    lane_r = big_r - offset if ccw else big_r + offset  # right of travel
+                    # right of travel: outwards when going counter-clockwise, inwards when clockwise
+                    lane_r = big_r + offset if ccw else big_r - offset
                     trim0 = radius[start_node] / big_r
                     trim1 = radius[end_node] / big_r
                     sgn = 1.0 if ccw else -1.0

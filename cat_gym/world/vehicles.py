@@ -6,10 +6,16 @@ a handful of vectorised operations:
 
 * leaders: all vehicles (and the egos that are on a lane) sorted by
   ``(lane, s)``; the leader of a vehicle is the next entry on its lane, or the
-  first one on its next lane (and the one after a connector);
-* stop points: red and yellow lights at the end of the lane, and yielding before
-  a junction connector that crosses an occupied one;
-* obstacles in a forward box: the egos and pedestrians on the road;
+  first one on the lanes ahead (its next lane, and on through lanes with a single
+  successor: connectors, bends);
+* stop points of the head of each lane (see ``_stop_points``): red and yellow
+  lights at the end of the lane; before a junction connector, no entry while the
+  exit lane has no room ("don't block the box"), and yielding: the heads before
+  conflicting connectors take turns, first come first served (turning traffic a
+  little later), and the one whose turn it is waits until its conflict zones are
+  clear in time of the vehicles that can no longer stop;
+* obstacles on the way ahead (a band along the lanes it will follow): the egos and
+  the pedestrians on the road;
 * IDM longitudinal control (own parameters, see REFERENCE.md for highway-env's),
   then motion along the lane polylines;
 * lane changes on multi-lane roads when the neighbour lane has clearly more room
@@ -40,7 +46,7 @@ from cat_gym.world.state import (
     VEHICLE_VAN,
     TownMap,
 )
-from cat_gym.world.traffic_lights import YELLOW_S
+from cat_gym.world.traffic_lights import GREEN_S, YELLOW_S
 
 _KEY = 1.0e5  # lane stride of the (lane, s) sort key; lanes are far shorter
 EXTRA_SPAWN_OFFSET_M = 18.0
@@ -65,17 +71,22 @@ TURN_DELAY_S = (5.0, 2.0, 0.0)
 turning traffic lets oncoming and crossing traffic go first, for so long."""
 SNEAK_M = 3.0
 SNEAK_AFTER_S = 1.0
-SNEAK_MARGIN_S = 0.5
-"""A head waiting for its turn this long, within this distance of the stop line, may still
-go on yellow (as if it had waited inside the junction) if at full acceleration it would
-pass the line this long before red."""
+"""A head that has waited for its turn this long, within this distance of the stop line,
+may still go on yellow (as if it had waited inside the junction)."""
+LINE_MARGIN_S = 1.0
+"""A head waiting for its turn crosses the stop line on green or yellow (pulling forward,
+or going on yellow) only if, accelerating at half the comfortable rate, it would pass it
+this long before red."""
+LOOKAHEAD_M = 100.0
+"""A vehicle looks for its leader on the lanes ahead up to about this far."""
 EXIT_CHECK_M = 30.0
 """The head of a lane checks for room on its exit lane from this far before the stop line."""
 PULL_IN_M = 1.0
-"""How far past the stop line a head waiting for its turn at a green light pulls forward."""
+"""How far past the stop line a head waiting for its turn at a light pulls forward."""
 YIELD_GIVE_UP_S = 20.0
-"""Last resort: after yielding this long a vehicle no longer waits for vehicles in a
-conflicting connector (an ego parked in the junction), only for its turn."""
+"""After competing this long for its connector, a head no longer waits for an ego in a
+conflicting connector (one parked in the junction; its forward box still stops it
+short of the ego). It always waits for background vehicles: they clear."""
 
 # why a vehicle braked, per vehicle and tick (``BackgroundTraffic.why``)
 WHY_FREE, WHY_LEADER, WHY_LEADER_AHEAD, WHY_LIGHT, WHY_YIELD, WHY_EXIT_FULL, WHY_OBSTACLE = 0, 1, 2, 3, 4, 5, 6
@@ -103,6 +114,20 @@ VEHICLE_TYPES = {
 }
 
 
+_ZONES: dict[int, tuple[TownMap, np.ndarray]] = {}
+
+
+def conflict_zones(town: TownMap) -> np.ndarray:
+    """(L, M, 4) the conflict zone of each junction connector with each of its conflicts
+    ``lane_conflicts`` (see ``_conflict_zones``), computed once per town and process."""
+    cached = _ZONES.get(id(town))
+    if cached is None or cached[0] is not town:
+        cached = (town, _conflict_zones(town.lane_start, town.lane_num_points, town.lane_step_m, town.lane_points,
+                                        town.lane_conflicts, CONFLICT_REACH_M))
+        _ZONES[id(town)] = cached
+    return cached[1]
+
+
 class BackgroundTraffic:
     """All background vehicles of one world."""
 
@@ -114,9 +139,9 @@ class BackgroundTraffic:
         self.num_successors = (town.lane_successors >= 0).sum(axis=1)
         self._idm = np.array([params.comfort_accel_mps2, params.comfort_decel_mps2, params.max_decel_mps2,
                               params.min_gap_m, params.time_gap_s, params.delta])
-        self.conflict_zones = _conflict_zones(town.lane_start, town.lane_num_points, town.lane_step_m, town.lane_points,
-                                              town.lane_conflicts, CONFLICT_REACH_M)
-        self._yellow_s = np.zeros(max(len(town.light_lane), 1))
+        self.conflict_zones = conflict_zones(town)
+        # per light: the state it was in on the last tick and for how long (s)
+        self._light_clock = np.zeros((max(len(town.light_lane), 1), 2))
         self._turn_delay = np.array([TURN_DELAY_S[k] if 0 <= k < 3 else 0.0 for k in town.lane_turn])
         self._alloc(0)
 
@@ -212,7 +237,8 @@ class BackgroundTraffic:
         self.size = np.stack([self.length, self.width], axis=-1)
         self.half_diagonal = 0.5 * np.hypot(self.length, self.width)
         self._tick = 0
-        self._yellow_s[:] = 0.0
+        self._light_clock[:, 0] = -1.0  # unknown: so far, as if each light were about to turn red
+        self._light_clock[:, 1] = np.inf
         self._update_poses(first=True)
 
     def _choose_next(self, lanes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -263,7 +289,7 @@ class BackgroundTraffic:
         xy, yaw, yaw_rate, pose = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 3))
         self._gap = _traffic_step(
             self.lane, self.s, self.speed, self.cruise, self.length, self.width, self.next_lane, self.wait_s,
-            self.xy, self.yaw, rnd, self.lateral, self.why, self._yellow_s, self._perm,
+            self.xy, self.yaw, rnd, self.lateral, self.why, self._light_clock, self._perm,
             t.lane_length_m, t.lane_light, self.is_connector, t.lane_conflicts, self.conflict_zones, self._turn_delay, self.lane_max_speed, t.lane_successors,
             self.num_successors, t.lane_start, t.lane_num_points, t.lane_step_m, t.lane_points, t.lane_point_yaw,
             light_state, egos, ego_lanes, ego_s, obstacle_xy, self._idm, dt_s, LANE_CHANGE_LATERAL_MPS * dt_s, xy, yaw, yaw_rate, pose,
@@ -396,10 +422,62 @@ def _travel_time(d, v, a, vmax):
 
 
 @numba.njit(cache=True)
+def _along_path(lane, s, next_lane, ox, oy, half_band, reach, lane_len, lane_start, lane_num_points, lane_step, points,
+                successors, num_succ):
+    """How far ahead (m, along the lanes) a vehicle at ``s`` on ``lane`` reaches the point
+    ``(ox, oy)``, if that lies within ``half_band`` of the centre line of the lanes it
+    will follow (``lane``, ``next_lane``, and on through lanes with one successor) in the
+    next ``reach`` m; inf if not."""
+    best, best_d = np.inf, np.inf
+    r2 = half_band * half_band
+    ahead = 0.0  # distance from the vehicle to the start of the lane being scanned
+    for depth in range(3):
+        step = lane_step[lane]
+        first = int(s / step) + 1 if depth == 0 else 0
+        p0 = lane_start[lane]
+        for q in range(first, lane_num_points[lane]):
+            d = ahead + q * step - (s if depth == 0 else 0.0)
+            if d > reach:
+                return best_d
+            dx = points[p0 + q, 0] - ox
+            dy = points[p0 + q, 1] - oy
+            e2 = dx * dx + dy * dy
+            if e2 < r2 and e2 < best:
+                best, best_d = e2, d
+            elif best_d < np.inf:
+                return best_d  # past the point of the path nearest to it
+        ahead += lane_len[lane] - (s if depth == 0 else 0.0)
+        if depth == 0:
+            lane = next_lane
+        elif num_succ[lane] == 1:
+            lane = successors[lane, 0]
+        else:
+            break
+        if lane < 0:
+            break
+    return best_d
+
+
+@numba.njit(cache=True)
+def _passes_before_red(to_line, v, a, vmax, state, in_state_s):
+    """Whether a vehicle ``to_line`` m before the stop line of a light that has been in
+    ``state`` for ``in_state_s`` would pass the line (at half the acceleration ``a``)
+    ``LINE_MARGIN_S`` before the light turns red."""
+    if state == LIGHT_GREEN:
+        left = GREEN_S + YELLOW_S - in_state_s
+    elif state == LIGHT_YELLOW:
+        left = YELLOW_S - in_state_s
+    else:
+        return False
+    return _travel_time(to_line + 0.5, v, 0.5 * a, vmax) + LINE_MARGIN_S <= left
+
+
+@numba.njit(cache=True)
 def _conflict_zones(lane_start, lane_num_points, lane_step, points, conflicts, reach):
     """(L, M, 4) for the ``k``-th conflict ``c`` of connector ``a``: the conflict zone, where
     their centre lines are closer than ``reach``, as arc lengths ``[from, to]`` on ``a``,
-    then on ``c``."""
+    then on ``c`` (a vehicle on ``c`` is in the way of one entering ``a`` until its rear
+    has passed ``to`` on ``c``)."""
     num_lanes, m = conflicts.shape
     out = np.zeros((num_lanes, m, 4))
     for a in range(num_lanes):
@@ -435,7 +513,7 @@ def _near_span(a, c, lane_start, lane_num_points, lane_step, points, reach):
 
 
 @numba.njit(cache=True)
-def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_s, first_on, nxt_same, room, ego_of,
+def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_clock, first_on, nxt_same, room, ego_of,
                  lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ, light_state,
                  ego, ego_s, idm, dt):
     """Why the head of each lane stops before the lane's end this tick (``WHY_FREE``: it
@@ -477,7 +555,7 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_
                 # a head that has waited for its turn at the line may still go if it passes
                 # the line before red (as if it had waited inside the junction)
                 if not (to_line < SNEAK_M and wait_s[i] >= SNEAK_AFTER_S
-                        and yellow_s[lt] + _travel_time(to_line + 0.5, v, a_max, lane_vmax[li]) + SNEAK_MARGIN_S <= YELLOW_S):
+                        and _passes_before_red(to_line, v, a_max, lane_vmax[li], st, light_clock[lt, 1])):
                     stop = WHY_LIGHT
         nl = next_lane[i]
         if nl >= 0 and is_conn[nl] and not is_conn[li] and stop == WHY_FREE:
@@ -553,21 +631,25 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_
 
 
 @numba.njit(cache=True)
-def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, yaw, rnd, lateral, why, yellow_s, perm,
+def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, yaw, rnd, lateral, why, light_clock, perm,
                   lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
                   lane_start, lane_num_points, lane_step, points, point_yaw, light_state,
                   ego, ego_lane, ego_s, obstacles, idm, dt, lateral_step, xy_out, yaw_out, yaw_rate_out, pose_out):
     """One tick of all vehicles: leaders, stop points, obstacles, IDM, motion along lanes.
 
-    Updates ``lane, s, speed, next_lane, wait_s, why`` and ``yellow_s`` (per light: how long
-    it has been yellow) in place, writes the new poses into ``xy_out, yaw_out,
+    Updates ``lane, s, speed, next_lane, wait_s, why`` and ``light_clock`` (per light: its
+    state and how long it has been in it) in place, writes the new poses into ``xy_out, yaw_out,
     yaw_rate_out`` and returns the gap (m) to what each vehicle followed (inf when free).
     ``wait_s`` is the time each vehicle has spent as the head of its lane before a junction
     connector, competing for it. ``idm`` = [a_max, b_comf, b_max, s0, time_gap, delta];
     ``ego`` (E, 6) with ``ego_lane``, ``ego_s`` (E,) as in ``BackgroundTraffic.step``."""
     a_max, b_comf, b_max, s0, time_gap, delta = idm[0], idm[1], idm[2], idm[3], idm[4], idm[5]
     for k in range(light_state.shape[0]):
-        yellow_s[k] = yellow_s[k] + dt if light_state[k] == LIGHT_YELLOW else 0.0
+        if light_clock[k, 0] == light_state[k]:
+            light_clock[k, 1] += dt
+        else:  # a change seen (the first state seen: in it since who knows when)
+            light_clock[k, 1] = dt if light_clock[k, 0] >= 0.0 else np.inf
+            light_clock[k, 0] = light_state[k]
     inv_2sqrt_ab = 1.0 / (2.0 * math.sqrt(a_max * b_comf))
     n = lane.shape[0]
     num_lanes = lane_len.shape[0]
@@ -605,7 +687,7 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             else:
                 e = ego_of[f - n]
                 room[x] = ego_s[e] - 0.5 * ego[e, 4] + ego[e, 3] * ego[e, 3] / (2.0 * b_comf) - demand[x]
-    stop_of = _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, yellow_s, first_on, nxt_same, room, ego_of,
+    stop_of = _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_clock, first_on, nxt_same, room, ego_of,
                            lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
                            light_state, ego, ego_s, idm, dt)
     gaps = np.empty(n)
@@ -626,9 +708,11 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 gap = ego_s[e] - s[i] - 0.5 * (ego[e, 4] + length[i])
                 lead_v = ego[e, 3]
         else:
+            # the first vehicle on the next lanes (as far as the way on is known: through
+            # lanes with one successor, connectors and bends)
             nl = next_lane[i]
             extra = rem
-            for depth in range(2):
+            for depth in range(3):
                 if nl < 0:
                     break
                 f = first_on[nl]
@@ -642,45 +726,44 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                         gap = extra + ego_s[e] - 0.5 * (ego[e, 4] + length[i])
                         lead_v = ego[e, 3]
                     break
-                if not is_conn[nl]:
-                    break
                 extra += lane_len[nl]
+                if num_succ[nl] != 1 or extra > LOOKAHEAD_M:
+                    break
                 nl = successors[nl, 0]
         # stop points: lights, a full exit, yielding at junctions (see _stop_points)
         to_line = rem - 0.5 * length[i] - 0.5
         if stop_of[i] != WHY_FREE:
             g = max(to_line, 0.0)
             lt = lane_light[li]
-            if stop_of[i] == WHY_YIELD and lt >= 0 and light_state[lt] == LIGHT_GREEN:
-                # on green, a head waiting for its turn pulls forward past the stop line, to
-                # the edge of the junction, and may go later on yellow or red
-                g = max(to_line + 0.5 + min(PULL_IN_M, 0.5 * length[i]) + s0, 0.0)
+            if stop_of[i] == WHY_YIELD and lt >= 0 and (
+                    to_line <= -0.5 or _passes_before_red(to_line, speed[i], a_max, lane_vmax[li], light_state[lt], light_clock[lt, 1])):
+                # a head waiting for its turn at a light pulls forward past the stop line, to
+                # the edge of the junction (staying on its lane), and may go later on red
+                g = max(to_line + 0.5 + min(PULL_IN_M, max(0.5 * length[i] - 0.5, 0.0)) + s0, 0.0)
             if g < gap:
                 gap = g
                 lead_v = 0.0
                 cause = stop_of[i]
-        # obstacles in a forward box: the egos and pedestrians on the road
+        # obstacles on the way ahead (a band along the lanes it will follow): the egos and
+        # the pedestrians on the road
         reach = 8.0 + 2.0 * speed[i]
-        have_dir = False
-        c_, s_ = 1.0, 0.0
         for k in range(num_egos + obstacles.shape[0]):
             if k < num_egos:
-                ox, oy, hw, hl = ego[k, 0], ego[k, 1], 0.5 * ego[k, 5], 0.5 * ego[k, 4]
+                ox, oy = ego[k, 0], ego[k, 1]
             else:
                 ox, oy, hw, hl = obstacles[k - num_egos, 0], obstacles[k - num_egos, 1], 0.9, 0.9
             dx = ox - xy[i, 0]
             dy = oy - xy[i, 1]
             if dx * dx + dy * dy >= reach * reach:
                 continue
-            if not have_dir:
-                c_, s_ = math.cos(yaw[i]), math.sin(yaw[i])
-                have_dir = True
-            fx = c_ * dx + s_ * dy
-            if fx <= 0.0:
-                continue
-            fy = -s_ * dx + c_ * dy
-            if abs(fy) < 0.5 * width[i] + hw + 0.3:
-                g = max(fx - 0.5 * length[i] - hl, 0.0)
+            if k < num_egos:  # the ego's half extents across and along this vehicle's heading
+                ca, sa = abs(math.cos(ego[k, 2] - yaw[i])), abs(math.sin(ego[k, 2] - yaw[i]))
+                hw = 0.5 * (ego[k, 5] * ca + ego[k, 4] * sa)
+                hl = 0.5 * (ego[k, 4] * ca + ego[k, 5] * sa)
+            d = _along_path(li, s[i], next_lane[i], ox, oy, 0.5 * width[i] + hw + 0.3 + abs(lateral[i]), reach,
+                            lane_len, lane_start, lane_num_points, lane_step, points, successors, num_succ)
+            if d < np.inf:
+                g = max(d - 0.5 * length[i] - hl, 0.0)
                 if g < gap:
                     gap = g
                     lead_v = 0.0
