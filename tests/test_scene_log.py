@@ -284,3 +284,15 @@ def test_split_by_route_keeps_whole_files_together(tmp_path):
     assert {train_ds.paths[train_ds.locate(i)[0]] for i in range(len(train_ds))} == set(train)
     with pytest.raises(ValueError, match="val_fraction"):
         split_by_route(tmp_path, val_fraction=1.0)
+
+
+def test_history_in_random_order_equals_fresh_reads(tmp_path):
+    """Shuffled training reads overlapping histories in any order; the snapshot cache must not evict a tick it returns."""
+    path = tmp_path / "random.h5"
+    _write_scripted(path, ticks=200)
+    rng = np.random.default_rng(0)
+    with SceneLog(path) as log, SceneLog(path) as fresh:
+        for t in [int(t) for t in rng.integers(0, 200, size=300)] + [120, 100, 110, 90, 131, 99]:
+            history = log.history(t)
+            assert [round(s.t * 10) for s in history] == list(range(max(0, t - 15), t + 1))
+            _assert_same_snapshot(fresh.snapshots(t, t + 1)[0], history[-1])

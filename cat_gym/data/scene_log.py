@@ -548,10 +548,13 @@ class SceneLog:
             stop = min(self.num_ticks, max(missing[-1] + 1, missing[0] + SNAPSHOT_READ_AHEAD))
             for k, snap in zip(range(missing[0], stop), self.snapshots(missing[0], stop)):
                 cache[k] = snap
-            while len(cache) > SNAPSHOT_CACHE:
-                cache.popitem(last=False)
+                cache.move_to_end(k)  # a key read again keeps its old place unless moved
+        # the ticks asked for are the newest before anything is evicted (random access
+        # reads ranges that overlap older cached ones)
         for k in range(first, t + 1):
             cache.move_to_end(k)
+        while len(cache) > SNAPSHOT_CACHE:
+            cache.popitem(last=False)
         return [cache[k] for k in range(first, t + 1)]
 
     # -- observation inputs -------------------------------------------------------------------
