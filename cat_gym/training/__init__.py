@@ -1,0 +1,1 @@
+"""Trainers of the learned agents (``cat-gym train``); shared pieces in ``common``."""

@@ -1,0 +1,174 @@
+"""Pieces every cat-gym trainer shares: checkpoints, data identity, epoch sampling, logging.
+
+Checkpoints are plain dicts of tensors, numbers, strings, lists and dicts, so that
+``torch.load(path, weights_only=True)`` reads them (no pickled classes): a trained
+agent is rebuilt from its ``model_config`` dict and ``model`` state dict. They are
+written to a temporary file in the same folder and renamed onto their path
+(``os.replace``), so a crash or a kill never leaves a half-written ``best.pt`` or
+``last.pt``.
+
+Layout of a checkpoint (``kind`` names the model: ``teacher``, ...)::
+
+    {"format": "cat-gym checkpoint", "version": 1, "kind": str,
+     "model_config": dict, "model": state dict, "train_config": dict,
+     "data": {"hash": str, "train_logs": [names], "val_logs": [names], ...},
+     "epoch": int (epochs finished), "step": int (optimiser steps), "history": [per-epoch dicts],
+     "best": dict | None, and in ``last.pt`` only: "optimizer", "scheduler" state dicts}
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Sampler
+
+CHECKPOINT_FORMAT = "cat-gym checkpoint"
+CHECKPOINT_VERSION = 1
+LAST = "last.pt"
+BEST = "best.pt"
+
+
+def set_threads(threads: int) -> None:
+    """Torch intra-op threads of this process (0 keeps torch's default).
+
+    On a 2-core machine with another busy process, 2 threads ran the ``cpu`` teacher
+    about 25 times slower than 1 (OpenMP threads wait for each other), so the trainers
+    default to 1 there."""
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
+        raise ValueError(f"threads must be an integer >= 0 (0: torch's default), got {threads!r}")
+    if threads:
+        torch.set_num_threads(threads)
+
+
+def atomic_torch_save(obj: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file beside ``path``, flushed to disk, then renamed onto it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(dict(obj), f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def atomic_write_json(path: str | os.PathLike, data: Any) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def make_checkpoint(kind: str, model: torch.nn.Module, model_config: Mapping[str, Any], **fields: Any) -> dict[str, Any]:
+    """A checkpoint dict (see the module docstring); ``fields`` add or override entries."""
+    out: dict[str, Any] = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": kind, "model_config": dict(model_config),
+                           "model": model.state_dict()}
+    out.update(fields)
+    return out
+
+
+def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:
+    """Read a checkpoint with ``torch.load(weights_only=True)`` onto the CPU.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not a cat-gym checkpoint, another version, or (with ``kind``) of another model.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a truncated file, or one holding pickled objects
+        raise ValueError(f"{path} is not a readable cat-gym checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a cat-gym checkpoint")
+    if ckpt.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: checkpoint version {ckpt.get('version')}, this cat-gym reads version {CHECKPOINT_VERSION}")
+    if kind is not None and ckpt.get("kind") != kind:
+        raise ValueError(f"{path} holds a {ckpt.get('kind')!r} model, not a {kind!r} one")
+    return ckpt
+
+
+def data_hash(paths: Sequence[str | os.PathLike], ticks: Sequence[int] | None = None) -> str:
+    """A short SHA-256 identity of a set of scene logs: each file's name, size and tick count.
+
+    Not a hash of the bytes (that would read gigabytes at every start): a log is
+    written once, atomically, so name, size and ticks identify it."""
+    digest = hashlib.sha256()
+    counts = list(ticks) if ticks is not None else [None] * len(paths)
+    for path, n in sorted(zip((Path(p) for p in paths), counts), key=lambda item: item[0].name):
+        digest.update(f"{path.name}\t{path.stat().st_size}\t{n}\n".encode())
+    return digest.hexdigest()[:16]
+
+
+class EpochSampler(Sampler[int]):
+    """Indices of one epoch: a fresh random order (or random subset) drawn from ``(seed, epoch)``.
+
+    ``num_samples`` None takes every index once per epoch (a permutation); a number
+    draws that many without replacement when the dataset is large enough (with
+    replacement otherwise), so an epoch has a fixed cost whatever the data size.
+    Call ``set_epoch`` before iterating; a resumed run draws the same epochs again.
+    """
+
+    def __init__(self, size: int, num_samples: int | None = None, seed: int = 0):
+        if size < 1:
+            raise ValueError("the dataset is empty: no sample to draw")
+        if num_samples is not None and (isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1):
+            raise ValueError(f"samples per epoch must be None or a positive integer, got {num_samples!r}")
+        self.size, self.num_samples, self.seed, self.epoch = int(size), num_samples, int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.size if self.num_samples is None else self.num_samples
+
+    def __iter__(self) -> Iterator[int]:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        if self.num_samples is None:
+            order = rng.permutation(self.size)
+        else:
+            order = rng.choice(self.size, size=self.num_samples, replace=self.num_samples > self.size)
+        return iter(order.tolist())
+
+
+def evenly_spaced(size: int, count: int | None) -> list[int]:
+    """``count`` indices spread evenly over ``range(size)`` (all of them when ``count`` is None or larger)."""
+    if count is None or count >= size:
+        return list(range(size))
+    return np.linspace(0, size - 1, num=count).round().astype(np.int64).tolist()
+
+
+def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
+    """``key: saved -> current`` for each key whose value differs (lists and tuples compare equal)."""
+
+    def plain(value: Any) -> Any:
+        return json.loads(json.dumps(value))
+
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        if plain(saved.get(key)) != plain(current.get(key)):
+            out.append(f"{key}: {saved.get(key)!r} -> {current.get(key)!r}")
+    return out
+
+
+def summary_writer(log_dir: str | os.PathLike, purge_step: int | None = None):
+    """A TensorBoard ``SummaryWriter`` on ``log_dir`` (``tensorboard --logdir <out>``).
+
+    ``purge_step``: a resumed run drops the points its killed predecessor logged from
+    this step on (after the last checkpoint), so curves do not fold back."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(log_dir), purge_step=purge_step)
