@@ -25,15 +25,51 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from cat_gym.benchmark.evaluate import EvalConfig, evaluate
     from cat_gym.benchmark.table import make_table
 
-    routes = _parse_routes(args.routes)
-    cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=args.out, workers=args.workers, seed=args.seed,
-                     checkpoint=args.checkpoint, routes=routes)
-    results = evaluate(cfg)
+    if args.open_loop:
+        from cat_gym.benchmark.open_loop import OpenLoopConfig, evaluate_open_loop
+
+        if args.data is None:
+            raise ValueError("--open-loop needs --data: a folder of held-out scene logs (cat-gym collect)")
+        out = args.out or "runs/open_loop"
+        results = evaluate_open_loop(OpenLoopConfig(agent=args.agent, data=args.data, checkpoint=args.checkpoint, out=out, stride=args.stride,
+                                                    batch_size=args.batch_size, workers=args.workers))
+    else:
+        from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+
+        if args.data is not None:
+            raise ValueError("--data is for --open-loop evaluation; a closed-loop evaluation drives the routes of --suite")
+        out = args.out or "runs/evaluate"
+        routes = _parse_routes(args.routes)
+        cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=out, workers=args.workers, seed=args.seed,
+                         checkpoint=args.checkpoint, routes=routes)
+        results = evaluate(cfg)
     print(make_table([results], "markdown"))
-    print(f"results: {args.out}/results.json")
+    print(f"results: {out}/results.json")
+    return 0
+
+
+TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
+"""Models of ``cat-gym train`` (DESIGN section 9); only ``teacher`` is implemented yet."""
+
+
+def _train(args: argparse.Namespace) -> int:
+    if args.kind != "teacher":
+        raise ValueError(f"cat-gym train {args.kind} is not implemented yet; implemented: teacher")
+    from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
+
+    overrides = json.loads(args.model) if args.model else None
+    if overrides is not None and not isinstance(overrides, dict):
+        raise ValueError(f"--model must be a JSON object of teacher settings, got {args.model!r}")
+    cfg = TeacherTrainConfig(data=args.data, out=args.out, preset=args.preset, bev_channels=args.bev_channels, val_data=args.val_data,
+                             val_fraction=args.val_fraction, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                             lr_step_epochs=args.lr_step_epochs, samples_per_epoch=args.samples_per_epoch, val_samples=args.val_samples,
+                             workers=args.workers, threads=args.threads, seed=args.seed, fresh=args.fresh, model_overrides=overrides)
+    summary = train_teacher(cfg)
+    print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
+                      "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
+    print(f"best checkpoint: {args.out}/best.pt")
     return 0
 
 
@@ -83,12 +119,37 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--agent", default="expert", help="agent name (expert, route_follower, ...) or module:factory")
     ev.add_argument("--suite", default="quick", help="train, longest6, town0205 or quick")
     ev.add_argument("--repetitions", type=int, default=1, help="repetitions of the suite (traffic seeds)")
-    ev.add_argument("--out", default="runs/evaluate", help="output folder (records.jsonl, results.json); rerun to resume")
-    ev.add_argument("--workers", type=int, default=max(1, min(2, _cpus())), help="worker processes")
+    ev.add_argument("--out", default=None, help="output folder (records.jsonl, results.json); rerun to resume (default runs/evaluate, "
+                    "runs/open_loop with --open-loop)")
+    ev.add_argument("--workers", type=int, default=max(1, min(2, _cpus())), help="worker processes (open loop: BEV rendering workers)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--checkpoint", default=None, help="checkpoint of a trained agent")
+    ev.add_argument("--checkpoint", default=None, help="checkpoint of a trained agent (teacher: default the shipped one)")
     ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
+    ev.add_argument("--open-loop", action="store_true", help="open loop on held-out scene logs (--data): ADE, FDE, collision rate")
+    ev.add_argument("--data", default=None, help="scene logs of the open-loop evaluation")
+    ev.add_argument("--stride", type=int, default=1, help="open loop: every stride-th tick of each log")
+    ev.add_argument("--batch-size", type=int, default=64, help="open loop: samples per forward pass")
     ev.set_defaults(func=_evaluate)
+    tr = sub.add_parser("train", help="train a model (teacher; resumable: rerun the same command)")
+    tr.add_argument("kind", choices=TRAIN_KINDS, help="the model to train")
+    tr.add_argument("--data", default="data/train", help="folder of scene logs (cat-gym collect)")
+    tr.add_argument("--out", default="runs/teacher", help="run folder: best.pt, last.pt, tensorboard/, history.json")
+    tr.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="model sizes and schedule")
+    tr.add_argument("--bev-channels", default="full", choices=("basic", "history", "forecast", "full"), help="BEV channel set (CaT Table 1 rows)")
+    tr.add_argument("--val-data", default=None, help="validation logs (default: hold out --val-fraction of the routes of --data)")
+    tr.add_argument("--val-fraction", type=float, default=0.1)
+    tr.add_argument("--epochs", type=int, default=None, help="default: the preset's (paper 80, cpu 15)")
+    tr.add_argument("--batch-size", type=int, default=None, help="default: the preset's (paper 512, cpu 64)")
+    tr.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 3e-4)")
+    tr.add_argument("--lr-step-epochs", type=int, default=None, help="halve the learning rate every N epochs (paper 30, cpu 6)")
+    tr.add_argument("--samples-per-epoch", type=int, default=None, help="random samples per epoch (cpu 16000; 0: all, the paper's)")
+    tr.add_argument("--val-samples", type=int, default=None, help="validation samples (cpu 2000; 0: all)")
+    tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")
+    tr.add_argument("--threads", type=int, default=None, help="torch threads of the trainer (cpu 1; 0: torch's default)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--fresh", action="store_true", help="start over instead of resuming the run in --out")
+    tr.add_argument("--model", default=None, help='JSON overrides of the model preset, e.g. \'{"base_width": 8}\'')
+    tr.set_defaults(func=_train)
     co = sub.add_parser("collect", help="drive the expert over a suite and write scene logs (resumable)")
     co.add_argument("--suite", default="train")
     co.add_argument("--out", default="data/train", help="folder of the scene logs (one .h5 per route)")
@@ -113,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         print(f"cat-gym {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

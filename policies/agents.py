@@ -30,8 +30,10 @@ class Agent(Protocol):
 AGENTS: dict[str, str] = {
     "expert": "policies.expert:Expert",
     "route_follower": "policies.route_follower:RouteFollower",
+    "teacher": "policies.teacher_agent:TeacherAgent",
 }
-"""Agents by name; ``route_follower`` is the naive constant-speed lane follower."""
+"""Agents by name; ``route_follower`` is the naive constant-speed lane follower, ``teacher``
+the trained privileged teacher (``checkpoint``: its ``best.pt``; default the shipped one)."""
 
 
 def load_agent(name: str, **kwargs) -> Agent:

@@ -9,6 +9,12 @@ stale summary; a stored summary that disagrees raises a ``ResultsWarning``.
 Formats: ``markdown`` (a GitHub pipe table), ``csv`` (a header row and full-precision
 numbers with separate ``*_mean`` and ``*_std`` columns, for pandas) and ``latex`` (a
 ``tabular``).
+
+Open-loop results (``"mode": "open_loop"``, from ``cat-gym evaluate --open-loop``,
+``cat_gym.benchmark.open_loop``) make the table of CaT's Table 3 instead: Method,
+ADE (m), FDE (m) and Collision (%: the share of samples whose predicted trajectory
+meets a logged actor), the summary recomputed from the per-log rows. One table
+holds results of one kind: closed-loop and open-loop results are not mixed.
 """
 
 from __future__ import annotations
@@ -54,7 +60,18 @@ PER_KM_TITLES: dict[str, str] = {
 PER_KM_DECIMALS = 2
 """Decimals of the infractions-per-km columns."""
 
+OPEN_LOOP_MODE = "open_loop"
+"""``"mode"`` of open-loop results files."""
+
+OPEN_LOOP_KEYS: tuple[str, ...] = ("ade_m", "fde_m", "collision_rate", "expert_collision_rate")
+"""Metrics of each per-log row (and of the summary) of open-loop results; rates in [0, 1]."""
+
+OPEN_LOOP_COLUMNS: tuple[tuple[str, str, float, int], ...] = (("ADE (m)", "ade_m", 1.0, 2), ("FDE (m)", "fde_m", 1.0, 2),
+                                                              ("Collision (%)", "collision_rate", 100.0, 2))
+"""(column title, summary key, display scale, decimals) of the open-loop table: metres, metres, percent."""
+
 _REQUIRED_KEYS: tuple[str, ...] = ("agent", "suite", "repetitions", "routes")
+_OPEN_LOOP_REQUIRED_KEYS: tuple[str, ...] = ("agent", "mode", "logs")
 _ROUTE_NUMBER_KEYS: tuple[str, ...] = ("repetition", "driven_m", "rc", "is", "ds")
 _LATEX_SPECIAL: dict[str, str] = {
     "\\": r"\textbackslash{}",
@@ -78,8 +95,45 @@ class ResultsWarning(UserWarning):
     """A results file is readable but not consistent (a stale summary, missing repetitions)."""
 
 
+def is_open_loop(data: Any) -> bool:
+    """Whether a results dict holds open-loop results (``"mode": "open_loop"``)."""
+    return isinstance(data, Mapping) and data.get("mode") == OPEN_LOOP_MODE
+
+
+def summarize_open_loop(logs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The summary of open-loop results from their per-log rows: ``samples`` and the
+    sample-weighted mean of each of ``OPEN_LOOP_KEYS`` (the mean over all samples)."""
+    total = int(sum(int(row["samples"]) for row in logs))
+    summary: dict[str, Any] = {"samples": total}
+    for key in OPEN_LOOP_KEYS:
+        summary[key] = float(sum(float(row[key]) * int(row["samples"]) for row in logs) / total) if total else math.nan
+    return summary
+
+
+def _check_open_loop(data: Mapping[str, Any], source: str) -> None:
+    for key in _OPEN_LOOP_REQUIRED_KEYS:
+        if key not in data:
+            raise InvalidResultsError(f"{source}: missing key {key!r} (open-loop results need {list(_OPEN_LOOP_REQUIRED_KEYS)})")
+    logs = data["logs"]
+    if not isinstance(logs, list) or len(logs) == 0:
+        raise InvalidResultsError(f"{source}: 'logs' must be a non-empty list of per-log rows")
+    for index, row in enumerate(logs):
+        where = f"{source}: logs[{index}]"
+        if not isinstance(row, Mapping):
+            raise InvalidResultsError(f"{where} is not a per-log row (a JSON object)")
+        for key in ("samples", *OPEN_LOOP_KEYS):
+            value = row.get(key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InvalidResultsError(f"{where}: {key!r} must be a number, got {value!r}")
+        if row["samples"] < 1:
+            raise InvalidResultsError(f"{where}: 'samples' must be at least 1, got {row['samples']!r}")
+
+
 def _check_results(data: Any, source: str) -> None:
     """Raise ``InvalidResultsError`` naming ``source`` and the key when ``data`` is not a usable results dict."""
+    if is_open_loop(data):
+        _check_open_loop(data, source)
+        return
     if not isinstance(data, Mapping):
         raise InvalidResultsError(f"{source}: expected a JSON object with keys {list(_REQUIRED_KEYS)}, got {type(data).__name__}")
     for key in _REQUIRED_KEYS:
@@ -158,6 +212,16 @@ def load_results(path: str | Path) -> dict[str, Any]:
         raise InvalidResultsError(f"{path}: not a UTF-8 text file ({exc})") from exc
     _check_results(data, str(path))
     results = dict(data)
+    if is_open_loop(data):
+        summary = summarize_open_loop(results["logs"])
+        stored = data.get("summary")
+        stale = not isinstance(stored, Mapping) or any(
+            not isinstance(stored.get(key), (int, float)) or not math.isclose(stored[key], summary[key], rel_tol=1e-9, abs_tol=1e-9)
+            for key in OPEN_LOOP_KEYS)
+        if "summary" in data and stale:
+            warnings.warn(f"{path}: stored summary disagrees with the per-log rows; using the recomputed summary", ResultsWarning, stacklevel=2)
+        results["summary"] = summary
+        return results
     summary = summarize(results["routes"])
     if "summary" in data:
         differences = _summary_differences(data["summary"], summary)
@@ -189,6 +253,42 @@ def _rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) ->
         label = str(labels[index]) if labels is not None else str(result["agent"])
         rows.append((label, summarize(result["routes"])))
     return rows
+
+
+def _open_loop_rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) -> list[tuple[str, dict[str, Any]]]:
+    """(Method label, recomputed open-loop summary) of each open-loop results dict, in order."""
+    if labels is not None and len(labels) != len(results):
+        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
+    rows = []
+    for index, result in enumerate(results):
+        _check_results(result, f"results[{index}]")
+        label = str(labels[index]) if labels is not None else str(result["agent"])
+        rows.append((label, summarize_open_loop(result["logs"])))
+    return rows
+
+
+def _open_loop_table(rows: list[tuple[str, dict[str, Any]]], fmt: str) -> str:
+    titles = [title for title, _, _, _ in OPEN_LOOP_COLUMNS]
+
+    def cells(summary: Mapping[str, Any]) -> list[str]:
+        return [f"{summary[key] * scale:.{decimals}f}" for _, key, scale, decimals in OPEN_LOOP_COLUMNS]
+
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(["Method", "ADE_m", "FDE_m", "Collision_rate", "Expert_collision_rate", "Samples"])
+        for label, summary in rows:
+            writer.writerow([label, summary["ade_m"], summary["fde_m"], summary["collision_rate"], summary["expert_collision_rate"], summary["samples"]])
+        return buffer.getvalue()
+    if fmt == "markdown":
+        lines = ["| Method | " + " | ".join(titles) + " |", "|:---|" + "---:|" * len(titles)]
+        lines += ["| " + " | ".join([label.replace("|", "\\|"), *cells(summary)]) + " |" for label, summary in rows]
+        return "\n".join(lines) + "\n"
+    lines = ["% open loop: ADE and FDE in metres, Collision in percent of samples",
+             "\\begin{tabular}{l" + "r" * len(titles) + "}", "\\hline", " & ".join(["Method", *map(latex_escape, titles)]) + " \\\\", "\\hline"]
+    lines += [" & ".join([latex_escape(label), *cells(summary)]) + " \\\\" for label, summary in rows]
+    lines += ["\\hline", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
 
 
 def _header() -> list[str]:
@@ -258,6 +358,11 @@ def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labe
     OR, Dev, TO, Blk (two decimals). The numbers come from ``summarize`` of each
     result's ``"routes"``; a ``"summary"`` in the dicts is not read.
 
+    Open-loop results (``"mode": "open_loop"``) give the columns Method, ADE, FDE
+    (metres, two decimals) and Collision (percent, two decimals), from
+    ``summarize_open_loop`` of their ``"logs"``; CSV has ``ADE_m``, ``FDE_m``,
+    ``Collision_rate`` and ``Expert_collision_rate`` (in [0, 1]) and ``Samples``.
+
     Args:
         results: results dicts, e.g. from ``load_results``.
         fmt: ``"markdown"``, ``"csv"`` (full-precision numbers, ``DS_mean``,
@@ -269,10 +374,16 @@ def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labe
 
     Raises:
         ValueError: for an unknown format, a label count that differs from the
-        number of results, or a malformed results dict.
+        number of results, a malformed results dict, or closed-loop and open-loop
+        results together.
     """
     if fmt not in TABLE_FORMATS:
         raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    open_loop = [is_open_loop(result) for result in results]
+    if any(open_loop):
+        if not all(open_loop):
+            raise ValueError("closed-loop and open-loop results make different tables: give them to separate `cat-gym table` calls")
+        return _open_loop_table(_open_loop_rows(results, labels), fmt)
     rows = _rows(results, labels)
     if fmt == "markdown":
         return _markdown(rows)

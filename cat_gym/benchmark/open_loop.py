@@ -1,0 +1,231 @@
+"""Open-loop evaluation on held-out scene logs: ADE, FDE and collision rate (CaT's Table 3 metrics).
+
+For every evaluated tick of the logs, the agent predicts its 10 waypoints (the
+branch of the logged command) from the observation rendered from the log, and
+they are compared with the expert's logged future:
+
+* ADE: mean over the 10 points of the distance to the logged point, metres;
+* FDE: the distance at the last point (2.5 s), metres;
+* collision: whether the predicted trajectory overlaps a logged actor. The ego's
+  box (its logged length and width) is placed on each predicted waypoint, heading
+  along the trajectory (the previous heading where it moves less than 5 cm), and
+  tested against the boxes of the vehicles and pedestrians (a square of twice
+  their radius, as the collision criterion does) at the tick of that waypoint
+  (0.25 s = 2.5 ticks apart, the nearest tick). The logged actors reacted to the
+  expert, not to the prediction: this measures where a plan would run into the
+  traffic as it was. The same test on the logged future itself gives
+  ``expert_collision_rate``, the floor that the logs allow.
+
+Means are over samples (every ``stride``-th usable tick of every log, usable = its
+2.5 s future is logged). ``results.json`` (written atomically to ``out``)::
+
+    {"agent", "mode": "open_loop", "data", "checkpoint", "stride", "num_logs", "num_samples",
+     "summary": {"samples", "ade_m", "fde_m", "collision_rate", "expert_collision_rate"},
+     "per_command": {command name: the same keys}, "logs": [{"file", the same keys}], "command"}
+
+with rates in [0, 1]; ``cat-gym table`` reads it (columns ADE, FDE, Collision).
+An agent is evaluated open loop when it has ``predict_waypoints(batch) -> (B, 10, 2)``
+and ``dataset_settings()`` (the ``SceneLogDataset`` arguments of its observation).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from cat_gym.benchmark.table import OPEN_LOOP_KEYS as METRIC_KEYS
+from cat_gym.benchmark.table import OPEN_LOOP_MODE as MODE
+from cat_gym.benchmark.table import summarize_open_loop
+from cat_gym.data.dataset import SceneLogDataset
+from cat_gym.data.scene_log import WAYPOINT_SPACING_TICKS, SceneLog
+from cat_gym.world.geometry import box_corners, boxes_overlap, ego_to_world
+from cat_gym.world.routes import COMMAND_NAMES
+from cat_gym.world.state import PEDESTRIAN_RADIUS_M, Snapshot
+
+RESULTS = "results.json"
+HEADING_MIN_STEP_M = 0.05
+"""Below this step between waypoints the ego box keeps its previous heading."""
+
+
+def displacement_errors(pred: torch.Tensor | np.ndarray, target: torch.Tensor | np.ndarray) -> tuple[Any, Any]:
+    """Per-sample ADE and FDE (metres) of waypoints (N, T, 2) against targets (N, T, 2); torch or numpy in, same out."""
+    if tuple(pred.shape) != tuple(target.shape) or len(pred.shape) != 3 or pred.shape[-1] != 2:
+        raise ValueError(f"expected predictions and targets of the same shape (N, T, 2), got {tuple(pred.shape)} and {tuple(target.shape)}")
+    if isinstance(pred, torch.Tensor):
+        dist = torch.linalg.vector_norm(pred.float() - torch.as_tensor(target).float(), dim=-1)
+    else:
+        dist = np.hypot(*(np.asarray(pred, np.float64) - np.asarray(target, np.float64)).transpose(2, 0, 1))
+    return dist.mean(-1), dist[:, -1]
+
+
+def trajectory_boxes(waypoints: np.ndarray, ego: np.ndarray) -> np.ndarray:
+    """World-frame corners (T, 4, 2) of the ego box on each ego-frame waypoint (T, 2).
+
+    ``ego`` is ``Snapshot.ego`` of the tick the waypoints start from ``[x, y, yaw, speed,
+    steer, length, width]``; each box heads from the previous point (the ego's centre
+    for the first) to its own, or keeps the previous heading below ``HEADING_MIN_STEP_M``."""
+    wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+    x, y, yaw, _, _, length, width = (float(v) for v in ego)
+    steps = np.diff(np.vstack([np.zeros((1, 2)), wp]), axis=0)
+    heading = np.zeros(len(wp))
+    previous = 0.0
+    for k, (dx, dy) in enumerate(steps):
+        if math.hypot(dx, dy) >= HEADING_MIN_STEP_M:
+            previous = math.atan2(dy, dx)
+        heading[k] = previous
+    world = ego_to_world(wp, x, y, yaw)
+    return box_corners(world[:, 0], world[:, 1], heading + yaw, np.full(len(wp), length), np.full(len(wp), width))
+
+
+def actor_corners(snapshot: Snapshot) -> np.ndarray:
+    """(N + M, 4, 2) world-frame boxes of the snapshot's vehicles and pedestrians."""
+    v, p = snapshot.vehicle_pose, snapshot.pedestrian_pose
+    d = 2.0 * PEDESTRIAN_RADIUS_M
+    vehicles = box_corners(v[:, 0], v[:, 1], v[:, 2], snapshot.vehicle_size[:, 0], snapshot.vehicle_size[:, 1]).reshape(-1, 4, 2)
+    pedestrians = box_corners(p[:, 0], p[:, 1], p[:, 2], np.full(len(p), d), np.full(len(p), d)).reshape(-1, 4, 2)
+    return np.concatenate([vehicles, pedestrians])
+
+
+def trajectory_collides(boxes: np.ndarray, actors: Sequence[np.ndarray]) -> bool:
+    """Whether any ego box ``boxes[k]`` (4, 2) overlaps any of ``actors[k]`` (N_k, 4, 2)."""
+    for box, others in zip(boxes, actors):
+        if len(others) == 0:
+            continue
+        centre = box.mean(0)
+        reach = np.linalg.norm(box[0] - box[2]) / 2 + np.linalg.norm(others[:, 0] - others[:, 2], axis=1) / 2
+        near = np.hypot(*(others.mean(1) - centre).T) <= reach
+        if near.any() and boxes_overlap(box[None], others[near]).any():
+            return True
+    return False
+
+
+def waypoint_ticks(t: int, num: int, last_tick: int) -> list[int]:
+    """The log tick nearest to each waypoint time ``t + 2.5 k`` (k = 1..num), at most ``last_tick``."""
+    return [min(math.floor(t + WAYPOINT_SPACING_TICKS * k + 0.5), last_tick) for k in range(1, num + 1)]
+
+
+class _ActorCache:
+    """Actor boxes of recent ticks of each log, read 64 ticks at a time (samples arrive in order)."""
+
+    def __init__(self, chunk: int = 64, keep: int = 512):
+        self.chunk, self.keep = chunk, keep
+        self.boxes: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+
+    def get(self, log: SceneLog, log_index: int, tick: int) -> np.ndarray:
+        key = (log_index, tick)
+        if key not in self.boxes:
+            stop = min(len(log), tick + self.chunk)
+            for k, snap in zip(range(tick, stop), log.snapshots(tick, stop)):
+                self.boxes[(log_index, k)] = actor_corners(snap)
+                self.boxes.move_to_end((log_index, k))
+            while len(self.boxes) > self.keep:
+                self.boxes.popitem(last=False)
+        return self.boxes[key]
+
+
+class _Indexed(Dataset):
+    """The samples ``indices`` of a dataset, each with its ``index`` in the dataset."""
+
+    def __init__(self, dataset: SceneLogDataset, indices: Sequence[int]):
+        self.dataset, self.indices = dataset, list(indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        sample = self.dataset[self.indices[i]]
+        sample["index"] = torch.tensor(self.indices[i])
+        return sample
+
+
+@dataclass
+class OpenLoopConfig:
+    agent: str = "teacher"
+    """An agent with ``predict_waypoints`` (``policies.agents.AGENTS`` name or ``module:factory``)."""
+    data: str = "data/val"
+    """Held-out scene logs (a folder or one file)."""
+    checkpoint: str | None = None
+    out: str = "runs/open_loop"
+    stride: int = 1
+    """Every stride-th usable tick of each log (1: all)."""
+    batch_size: int = 64
+    workers: int = 1
+    """DataLoader workers rendering the observations (0: in this process)."""
+    agent_kwargs: dict = field(default_factory=dict)
+
+
+def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, Any]:
+    """ADE, FDE and collision rates of an agent on held-out logs; returns the results (also ``out/results.json``)."""
+    from cat_gym.benchmark.evaluate import _make_agent
+    from cat_gym.training.common import atomic_write_json
+
+    for key in ("stride", "batch_size"):
+        value = getattr(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{key} must be a positive integer, got {value!r}")
+    if isinstance(cfg.workers, bool) or not isinstance(cfg.workers, int) or cfg.workers < 0:
+        raise ValueError(f"workers must be an integer >= 0, got {cfg.workers!r}")
+    agent = _make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)
+    open_loop_capable = callable(getattr(agent, "predict_waypoints", None)) and callable(getattr(agent, "dataset_settings", None))
+    if not open_loop_capable:
+        raise ValueError(f"agent {cfg.agent!r} cannot be evaluated open loop: it has no predict_waypoints(batch) and dataset_settings()")
+    dataset = SceneLogDataset(cfg.data, **agent.dataset_settings(), require_valid_waypoints=True)
+    indices = []
+    start = 0
+    for ticks in dataset.ticks_per_log.tolist():
+        indices.extend(range(start, start + ticks, cfg.stride))
+        start += ticks
+    if not indices:
+        raise ValueError(f"no tick of the logs in {cfg.data} has a logged 2.5 s future: nothing to evaluate")
+    loader = DataLoader(_Indexed(dataset, indices), batch_size=cfg.batch_size, num_workers=cfg.workers, shuffle=False)
+    actors = _ActorCache()
+    per_log: dict[int, dict[str, float]] = {}
+    per_command: dict[int, dict[str, float]] = {}
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(indices), desc=f"{agent.name} open loop", unit="sample", disable=not progress)
+    for batch in loader:
+        pred = torch.as_tensor(agent.predict_waypoints(batch)).float()
+        target = batch["waypoints"]
+        ade, fde = displacement_errors(pred, target)
+        pred_np, target_np = pred.numpy(), target.numpy()
+        for i, index in enumerate(batch["index"].tolist()):
+            log_index, t = dataset.locate(index)
+            log = dataset.log(log_index)
+            ego = log.ego[t]
+            future = [actors.get(log, log_index, k) for k in waypoint_ticks(t, pred_np.shape[1], len(log) - 1)]
+            hit = trajectory_collides(trajectory_boxes(pred_np[i], ego), future)
+            expert_hit = trajectory_collides(trajectory_boxes(target_np[i], ego), future)
+            values = {"ade_m": float(ade[i]), "fde_m": float(fde[i]), "collision_rate": float(hit), "expert_collision_rate": float(expert_hit)}
+            for table, key in ((per_log, log_index), (per_command, int(batch["command"][i]))):
+                row = table.setdefault(key, {"samples": 0, **{k: 0.0 for k in METRIC_KEYS}})
+                row["samples"] += 1
+                for k, v in values.items():
+                    row[k] += v
+        bar.update(len(batch["index"]))
+    bar.close()
+    dataset.close()
+
+    def means(row: dict[str, float]) -> dict[str, Any]:
+        return {"samples": int(row["samples"]), **{k: row[k] / row["samples"] for k in METRIC_KEYS}}
+
+    logs = [{"file": dataset.paths[i].name, **means(per_log[i])} for i in sorted(per_log)]
+    results = {"agent": agent.name, "mode": MODE, "data": str(cfg.data), "checkpoint": cfg.checkpoint, "stride": cfg.stride,
+               "num_logs": len(logs), "num_samples": len(indices), "summary": summarize_open_loop(logs),
+               "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)}, "logs": logs,
+               "wall_s": round(time.perf_counter() - t0, 1),
+               "command": f"cat-gym evaluate --agent {cfg.agent} --open-loop --data {cfg.data} --stride {cfg.stride}"
+                          + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "") + f" --out {cfg.out}"}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / RESULTS, results)
+    return results

@@ -1,0 +1,101 @@
+"""The trained teacher as a benchmark agent: BEV in, waypoints of the observed command's branch,
+``[steer, acceleration]`` from the shared ``WaypointController``.
+
+``load_agent("teacher", checkpoint=...)``; without a checkpoint it loads the one the
+project ships (``SHIPPED_CHECKPOINT``, the ``cpu`` teacher on the ``full`` BEV). The
+env it needs follows from the checkpoint: ``env_settings`` holds the BEV channel
+set, size and resolution the model was trained on, and ``cat-gym evaluate`` builds
+``CatUrban-Teacher-v0`` with them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from policies.controller import WaypointController
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_cpu_full.pt"
+"""The teacher shipped with the project (``cat-gym train teacher --preset cpu --bev-channels full``, its ``best.pt``)."""
+
+
+def load_teacher(path: str | os.PathLike):
+    """(model in eval mode, checkpoint dict) from a teacher checkpoint, read with ``weights_only=True``."""
+    from cat_gym.training.common import load_checkpoint
+    from policies.teacher import Teacher, TeacherConfig
+
+    ckpt = load_checkpoint(path, kind="teacher")
+    model = Teacher(TeacherConfig.from_dict(ckpt["model_config"]))
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    return model, ckpt
+
+
+class TeacherAgent:
+    """The privileged teacher driving through ``WaypointController``.
+
+    Args:
+        checkpoint: a teacher checkpoint (``best.pt`` of ``cat-gym train teacher``);
+            None: ``SHIPPED_CHECKPOINT``.
+        threads: torch threads of this process (0 keeps torch's default). One sample
+            per tick gains nothing from more, and evaluation runs one worker per core.
+        controller: keyword arguments of ``WaypointController``.
+
+    After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2) and the
+    command head's probabilities ``command_probs`` (6,).
+    """
+
+    name = "teacher"
+    observation = "teacher"
+
+    def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None):
+        from cat_gym.training.common import set_threads
+
+        path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
+        if not path.is_file():
+            if checkpoint is None:
+                raise FileNotFoundError(f"the shipped teacher checkpoint {path} is not there yet: train one with "
+                                        "`cat-gym train teacher --data data/train --preset cpu --bev-channels full --out runs/teacher` "
+                                        "and pass --checkpoint runs/teacher/best.pt (or copy that file to the path above)")
+            raise FileNotFoundError(f"no teacher checkpoint at {path}")
+        set_threads(threads)
+        self.checkpoint = str(path)
+        self.model, _ = load_teacher(path)
+        self.config = self.model.cfg
+        self.env_settings: dict[str, Any] = self.config.env_settings()
+        self.controller = WaypointController(**dict(controller or {}))
+        self.info: dict[str, Any] = {}
+
+    def dataset_settings(self) -> dict[str, Any]:
+        """``SceneLogDataset`` arguments rendering this agent's observation (open-loop evaluation)."""
+        return self.config.dataset_settings()
+
+    def reset(self, env) -> None:
+        self.controller.reset()
+        self.info = {}
+
+    @torch.no_grad()
+    def predict_waypoints(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """(B, 10, 2) ego-frame waypoints of each sample's command from a batch of ``bev``, ``speed``, ``goal``, ``command``."""
+        from policies.teacher import select_command
+
+        out = self.model(torch.as_tensor(batch["bev"]), torch.as_tensor(batch["speed"]), torch.as_tensor(batch["goal"]))
+        return select_command(out["waypoints"], torch.as_tensor(batch["command"]))
+
+    @torch.no_grad()
+    def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
+        if obs is None or "bev" not in obs:
+            raise ValueError("the teacher agent needs the teacher observation (bev, goal, command, speed) of CatUrban-Teacher-v0")
+        bev = torch.from_numpy(np.ascontiguousarray(obs["bev"]))[None]
+        speed = torch.as_tensor(np.asarray(obs["speed"], np.float32).reshape(1, 1))
+        goal = torch.as_tensor(np.asarray(obs["goal"], np.float32).reshape(1, 2))
+        command = int(obs["command"])
+        out = self.model(bev, speed, goal)
+        waypoints = out["waypoints"][0, command].numpy().astype(np.float64)
+        self.info = {"waypoints": waypoints, "command_probs": torch.sigmoid(out["command_logits"][0]).numpy()}
+        return self.controller.control(waypoints, float(speed[0, 0]))

@@ -1,0 +1,305 @@
+"""The privileged teacher: model shapes, behaviour-cloning training, checkpoints, the agent, open-loop metrics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import cat_gym  # noqa: F401  (registers the environments)
+from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+from cat_gym.benchmark.open_loop import (
+    OpenLoopConfig,
+    displacement_errors,
+    evaluate_open_loop,
+    trajectory_boxes,
+    trajectory_collides,
+    waypoint_ticks,
+)
+from cat_gym.benchmark.table import load_results, make_table
+from cat_gym.cli import main
+from cat_gym.criteria.scoring import ROUTE_STATUSES
+from cat_gym.data.collect import CollectConfig, collect
+from cat_gym.data.dataset import SceneLogDataset
+from cat_gym.training.common import atomic_torch_save, load_checkpoint, make_checkpoint
+from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
+from cat_gym.world.geometry import box_corners
+from policies.losses import teacher_bc_loss
+from policies.teacher import GroupedGRU, Teacher, TeacherConfig, select_command
+from policies.teacher_agent import TeacherAgent, load_teacher
+
+TINY = {"base_width": 8, "hidden_dim": 32, "speed_dim": 8, "goal_dim": 8, "command_dim": 4, "cast_hidden": 16, "refine_iterations": 2}
+"""A teacher small enough for quick tests (the cpu preset's BEV, fewer channels)."""
+
+FEATURE_SHAPES = {
+    "paper": [(128, 24, 24), (256, 12, 12), (512, 6, 6)],  # CaT's teacher (REFERENCE.md)
+    "cpu": [(32, 12, 12), (64, 6, 6), (128, 3, 3)],
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """The trainers' and agents' own setting: beside another busy process two threads ran these models many times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """Two expert drives in Town02 (quick routes 0 and 1), as scene logs."""
+    out = tmp_path_factory.mktemp("teacher_logs")
+    summary = collect(CollectConfig(suite="quick", routes=[0, 1], out=str(out), workers=1), progress=False)
+    assert summary["routes_written"] == 2
+    return out
+
+
+def _batch(model_cfg: TeacherConfig, size: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    return {"bev": torch.randint(0, 256, (size, model_cfg.in_channels, model_cfg.bev_size, model_cfg.bev_size), dtype=torch.uint8, generator=g),
+            "speed": torch.rand(size, 1, generator=g) * 8, "goal": torch.randn(size, 2, generator=g) * 20,
+            "command": torch.randint(0, 6, (size,), generator=g)}
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+def test_outputs_and_feature_maps_have_the_documented_shapes(preset):
+    cfg = TeacherConfig.from_preset(preset, "full")
+    model = Teacher(cfg).eval()
+    batch = _batch(cfg, 2)
+    with torch.no_grad():
+        out = model(batch["bev"], batch["speed"], batch["goal"])
+    refine = {"cpu": 3, "paper": 5}[preset]
+    assert out["waypoints"].shape == (2, 6, 10, 2)
+    assert out["first_pass"].shape == (2, 6, 10, 2)
+    assert out["refinements"].shape == (refine, 2, 6, 10, 2)
+    assert torch.equal(out["refinements"][-1], out["waypoints"])
+    assert out["command_logits"].shape == (2, 6)
+    assert out["embedding"].shape == (2, cfg.hidden_dim)
+    assert [tuple(f.shape[1:]) for f in out["features"]] == FEATURE_SHAPES[preset] == model.feature_shapes()
+    assert all(f.shape[0] == 2 for f in out["features"])
+
+
+@pytest.mark.parametrize(("bev_channels", "channels"), [("basic", 5), ("history", 15), ("forecast", 20), ("full", 21)])
+def test_the_four_privileged_rows_are_one_model_on_other_bev_channels(bev_channels, channels):
+    cfg = TeacherConfig.from_preset("cpu", bev_channels, **TINY)
+    assert cfg.in_channels == channels
+    model = Teacher(cfg).eval()
+    with torch.no_grad():
+        out = model(torch.zeros(1, channels, 96, 96, dtype=torch.uint8), torch.zeros(1), torch.zeros(1, 2))
+    assert out["waypoints"].shape == (1, 6, 10, 2)
+    with pytest.raises(ValueError, match="bev must be"):
+        model(torch.zeros(1, channels + 1, 96, 96, dtype=torch.uint8), torch.zeros(1), torch.zeros(1, 2))
+
+
+def test_bad_settings_are_rejected_by_name():
+    with pytest.raises(ValueError, match="bev_channels"):
+        TeacherConfig.from_preset("cpu", "everything")
+    with pytest.raises(ValueError, match="unknown teacher setting"):
+        TeacherConfig.from_preset("cpu", "full", width=3)
+    with pytest.raises(ValueError, match="base_width"):
+        TeacherConfig.from_preset("cpu", "full", base_width=0)
+
+
+def test_grouped_gru_is_six_independent_torch_grus():
+    torch.manual_seed(0)
+    grouped = GroupedGRU(3, 5, 7)
+    x, h0 = torch.randn(3, 4, 10, 5), torch.randn(3, 4, 7)
+    out = grouped(x, h0)
+    for k in range(3):
+        reference = torch.nn.GRU(5, 7, batch_first=True)
+        with torch.no_grad():
+            reference.weight_ih_l0.copy_(grouped.weight_ih[k].T)
+            reference.weight_hh_l0.copy_(grouped.weight_hh[k].T)
+            reference.bias_ih_l0.copy_(grouped.bias_ih[k, 0])
+            reference.bias_hh_l0.copy_(grouped.bias_hh[k, 0])
+        expected, _ = reference(x[k], h0[k : k + 1])
+        torch.testing.assert_close(out[k], expected, atol=1e-5, rtol=1e-5)
+
+
+def test_select_command_takes_each_samples_branch():
+    per_command = torch.arange(2 * 6 * 10 * 2, dtype=torch.float32).view(2, 6, 10, 2)
+    command = torch.tensor([4, 1])
+    chosen = select_command(per_command, command)
+    assert torch.equal(chosen[0], per_command[0, 4]) and torch.equal(chosen[1], per_command[1, 1])
+    stacked = torch.stack([per_command, -per_command])  # refinement passes in front
+    assert torch.equal(select_command(stacked, command)[1, 0], -per_command[0, 4])
+
+
+def test_a_few_optimisation_steps_reduce_the_loss(logs):
+    torch.manual_seed(0)
+    cfg = TeacherConfig.from_preset("cpu", "full")
+    dataset = SceneLogDataset(logs, **cfg.dataset_settings(), require_valid_waypoints=True)
+    batch = torch.utils.data.default_collate([dataset[i] for i in range(0, len(dataset), len(dataset) // 16)][:16])
+    model = Teacher(cfg)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(15):
+        loss = teacher_bc_loss(model(batch["bev"], batch["speed"], batch["goal"]), batch["waypoints"], batch["command"])
+        optimizer.zero_grad()
+        loss["total"].backward()
+        optimizer.step()
+        losses.append(loss["total"].item())
+    assert losses[-1] < 0.6 * losses[0], losses
+
+
+def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
+    torch.manual_seed(1)
+    cfg = TeacherConfig.from_preset("cpu", "history", **TINY)
+    model = Teacher(cfg)
+    batch = _batch(cfg, 4)
+    model(batch["bev"], batch["speed"], batch["goal"])  # moves the batch-norm statistics away from their defaults
+    model.eval()
+    path = atomic_torch_save(make_checkpoint("teacher", model, cfg.as_dict(), data={"hash": "x"}), tmp_path / "best.pt")
+    raw = torch.load(path, weights_only=True)
+    assert raw["model_config"] == cfg.as_dict() and raw["data"]["hash"] == "x"
+    loaded, ckpt = load_teacher(path)
+    assert loaded.cfg == cfg and ckpt["kind"] == "teacher"
+    with torch.no_grad():
+        a, b = model(batch["bev"], batch["speed"], batch["goal"]), loaded(batch["bev"], batch["speed"], batch["goal"])
+    for key in ("waypoints", "first_pass", "command_logits"):
+        assert torch.equal(a[key], b[key]), key
+    for fa, fb in zip(a["features"], b["features"]):
+        assert torch.equal(fa, fb)
+    with pytest.raises(ValueError, match="not a 'student'"):
+        load_checkpoint(path, kind="student")
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
+    out = tmp_path / "run"
+    cfg = TeacherTrainConfig(data=str(logs), out=str(out), epochs=2, batch_size=16, samples_per_epoch=32, val_samples=16, workers=0,
+                             log_every=1, model_overrides=TINY)
+    summary = train_teacher(cfg, progress=False)
+    assert [r["epoch"] for r in summary["history"]] == [1, 2] and summary["steps"] == 4
+    for name in ("best.pt", "last.pt"):
+        ckpt = torch.load(out / name, weights_only=True)
+        assert ckpt["model_config"]["base_width"] == 8 and len(ckpt["data"]["hash"]) == 16
+        assert ckpt["data"]["train_logs"] and ckpt["data"]["val_logs"]
+        assert not set(ckpt["data"]["train_logs"]) & set(ckpt["data"]["val_logs"]), "a route must not be in both splits"
+    assert "optimizer" in torch.load(out / "last.pt", weights_only=True)
+    assert "optimizer" not in torch.load(out / "best.pt", weights_only=True)
+    assert list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(json.loads((out / "history.json").read_text())) == 2
+    record = summary["history"][-1]
+    assert record["samples_per_s"] > 0 and np.isfinite(record["val_ade_m"])
+
+    resumed = train_teacher(TeacherTrainConfig(**{**cfg.__dict__, "epochs": 3}), progress=False)
+    assert [r["epoch"] for r in resumed["history"]] == [1, 2, 3] and resumed["steps"] == 6
+    assert resumed["history"][:2] == summary["history"]
+    with pytest.raises(ValueError, match="other settings"):
+        train_teacher(TeacherTrainConfig(**{**cfg.__dict__, "lr": 1e-2}), progress=False)
+
+
+def _straight_ahead_checkpoint(path) -> str:
+    """A teacher whose every branch says: straight ahead, 1 m per 0.25 s (4 m/s), whatever it sees."""
+    cfg = TeacherConfig.from_preset("cpu", "full", **TINY)
+    model = Teacher(cfg)
+    with torch.no_grad():
+        model.head.cast_out.weight.zero_()
+        model.head.cast_out.bias.zero_()
+        model.head.cast_out.bias[:, 0, 0] = 1.0
+        model.head.refine_out.weight.zero_()
+        model.head.refine_out.bias.zero_()
+    return str(atomic_torch_save(make_checkpoint("teacher", model, cfg.as_dict()), path))
+
+
+def test_the_agent_drives_a_quick_route_end_to_end(tmp_path):
+    checkpoint = _straight_ahead_checkpoint(tmp_path / "straight.pt")
+    agent = TeacherAgent(checkpoint=checkpoint)
+    assert agent.observation == "teacher"
+    assert agent.env_settings == {"bev_channels": "full", "bev_size": 96, "pixels_per_meter": 2.5}
+    results = evaluate(EvalConfig(agent="teacher", checkpoint=checkpoint, suite="quick", routes=[0], out=str(tmp_path / "ev")), progress=False)
+    record = results["routes"][0]
+    assert record["status"] in ROUTE_STATUSES and record["status"] != "failed", record.get("error")
+    assert record["driven_m"] > 20.0, "waypoints 1 m apart must make the controller drive"
+    obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([4.0], np.float32)}
+    action = agent.act(None, obs)
+    assert action.shape == (2,) and action.dtype == np.float32 and abs(float(action[0])) < 1e-6
+    np.testing.assert_allclose(agent.info["waypoints"][:, 0], np.arange(1.0, 11.0), atol=1e-5)
+
+
+def test_without_the_shipped_checkpoint_the_error_says_how_to_make_it(tmp_path, monkeypatch, capsys):
+    import policies.teacher_agent
+
+    monkeypatch.setattr(policies.teacher_agent, "SHIPPED_CHECKPOINT", tmp_path / "teacher_cpu_full.pt")
+    with pytest.raises(FileNotFoundError, match="cat-gym train teacher"):
+        TeacherAgent()
+    assert main(["evaluate", "--agent", "teacher", "--suite", "quick", "--workers", "2", "--out", str(tmp_path / "ev")]) == 2
+    assert "cat-gym train teacher" in capsys.readouterr().err
+
+
+def test_train_names_the_kinds_not_implemented_yet(capsys):
+    assert main(["train", "student"]) == 2
+    assert "not implemented yet" in capsys.readouterr().err
+    assert main(["evaluate", "--agent", "teacher", "--open-loop"]) == 2
+    assert "--data" in capsys.readouterr().err
+
+
+def test_displacement_errors_of_hand_made_trajectories():
+    target = np.stack([np.arange(1.0, 11.0), np.zeros(10)], axis=1)[None]
+    shifted = target + np.array([3.0, 4.0])  # 5 m off everywhere
+    growing = target + np.stack([np.zeros(10), np.arange(1.0, 11.0)], axis=1)[None]  # 1 m more to the left each point
+    ade, fde = displacement_errors(np.concatenate([target, shifted, growing]), np.concatenate([target] * 3))
+    np.testing.assert_allclose(ade, [0.0, 5.0, 5.5])
+    np.testing.assert_allclose(fde, [0.0, 5.0, 10.0])
+    ade_t, fde_t = displacement_errors(torch.tensor(shifted), torch.tensor(target))
+    assert float(ade_t[0]) == pytest.approx(5.0) and float(fde_t[0]) == pytest.approx(5.0)
+
+
+def test_collisions_of_hand_made_trajectories():
+    ego = np.array([100.0, 50.0, np.pi / 2, 5.0, 0.0, 4.6, 2.0])  # facing north (world +y)
+    straight = np.stack([np.arange(1.0, 11.0) * 1.25, np.zeros(10)], axis=1)  # 12.5 m ahead in 2.5 s
+    boxes = trajectory_boxes(straight, ego)
+    np.testing.assert_allclose(boxes[-1].mean(0), [100.0, 62.5], atol=1e-9)
+    # heading along the trajectory: the box is long in y (north), narrow in x
+    assert np.ptp(boxes[-1][:, 1]) == pytest.approx(4.6) and np.ptp(boxes[-1][:, 0]) == pytest.approx(2.0)
+    car_at_8th = box_corners(100.0, 60.0, 0.0, 4.5, 1.9)[None]  # across the path, 10 m ahead
+    nothing = np.zeros((0, 4, 2))
+    at_step = [car_at_8th if k == 7 else nothing for k in range(10)]
+    assert trajectory_collides(boxes, at_step)
+    early = [car_at_8th if k == 1 else nothing for k in range(10)]  # there at 0.5 s, when the ego is only 2.5 m ahead
+    assert not trajectory_collides(boxes, early)
+    beside = [box_corners(104.0, 60.0, 0.0, 4.5, 1.9)[None] if k == 7 else nothing for k in range(10)]  # one lane to the right
+    assert not trajectory_collides(boxes, beside)
+    stopped = trajectory_boxes(np.zeros((10, 2)), ego)  # standing still keeps the ego's heading
+    np.testing.assert_allclose(stopped[0], box_corners(100.0, 50.0, np.pi / 2, 4.6, 2.0))
+    assert waypoint_ticks(10, 10, 10_000) == [13, 15, 18, 20, 23, 25, 28, 30, 33, 35]
+    assert waypoint_ticks(10, 3, 14) == [13, 14, 14]
+
+
+class OracleAgent:
+    """Predicts the logged future itself: open loop must give ADE = FDE = 0 and the expert's collision rate."""
+
+    name = "oracle"
+    observation = "teacher"
+
+    def dataset_settings(self):
+        return {"observation": "teacher", "preset": "cpu", "bev_channels": "basic"}
+
+    def predict_waypoints(self, batch):
+        return batch["waypoints"]
+
+    def reset(self, env):
+        pass
+
+    def act(self, env, obs=None):
+        return np.zeros(2, np.float32)
+
+
+def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path):
+    results = evaluate_open_loop(OpenLoopConfig(agent="test_teacher:OracleAgent", data=str(logs), out=str(tmp_path / "ol"), stride=10, workers=0),
+                                 progress=False)
+    summary = results["summary"]
+    assert results["mode"] == "open_loop" and results["num_logs"] == 2 and summary["samples"] == results["num_samples"] > 50
+    assert summary["ade_m"] == pytest.approx(0.0, abs=1e-6) and summary["fde_m"] == pytest.approx(0.0, abs=1e-6)
+    assert summary["collision_rate"] == summary["expert_collision_rate"]
+    loaded = load_results(tmp_path / "ol")
+    assert loaded["summary"] == pytest.approx(summary)
+    table = make_table([loaded], "markdown")
+    assert table.splitlines()[0] == "| Method | ADE (m) | FDE (m) | Collision (%) |"
+    assert table.splitlines()[2].startswith("| oracle | 0.00 | 0.00 |")
+    assert make_table([loaded], "csv").splitlines()[0].startswith("Method,ADE_m,FDE_m,Collision_rate")
