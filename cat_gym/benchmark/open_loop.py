@@ -96,17 +96,34 @@ def actor_corners(snapshot: Snapshot) -> np.ndarray:
     return np.concatenate([vehicles, pedestrians])
 
 
+def stack_steps(actors: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The actor boxes of every waypoint step in one array (N, 4, 2) and the step of each (N,)."""
+    counts = [len(a) for a in actors]
+    if not sum(counts):
+        return np.zeros((0, 4, 2)), np.zeros(0, np.int64)
+    return np.concatenate([a.reshape(-1, 4, 2) for a in actors]), np.repeat(np.arange(len(actors)), counts)
+
+
+def _circles(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (N, 2) and half diagonals (N,) of boxes (N, 4, 2)."""
+    return corners.mean(axis=1), 0.5 * np.hypot(*(corners[:, 0] - corners[:, 2]).T)
+
+
+def _collides(boxes: np.ndarray, corners: np.ndarray, step: np.ndarray, circles: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
+    if not len(corners):
+        return False
+    centres, radii = circles if circles is not None else _circles(corners)
+    ego_centres, ego_radii = _circles(boxes)
+    # only boxes whose bounding circles meet go to the exact test
+    gap = ego_centres[step] - centres
+    reach = ego_radii[step] + radii
+    near = np.einsum("ij,ij->i", gap, gap) <= reach * reach
+    return bool(near.any() and boxes_overlap(boxes[step[near]], corners[near]).any())
+
+
 def trajectory_collides(boxes: np.ndarray, actors: Sequence[np.ndarray]) -> bool:
     """Whether any ego box ``boxes[k]`` (4, 2) overlaps any of ``actors[k]`` (N_k, 4, 2)."""
-    for box, others in zip(boxes, actors):
-        if len(others) == 0:
-            continue
-        centre = box.mean(0)
-        reach = np.linalg.norm(box[0] - box[2]) / 2 + np.linalg.norm(others[:, 0] - others[:, 2], axis=1) / 2
-        near = np.hypot(*(others.mean(1) - centre).T) <= reach
-        if near.any() and boxes_overlap(box[None], others[near]).any():
-            return True
-    return False
+    return _collides(np.asarray(boxes, np.float64), *stack_steps(actors))
 
 
 def waypoint_ticks(t: int, num: int, last_tick: int) -> list[int]:
@@ -202,9 +219,10 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
             log_index, t = dataset.locate(index)
             log = dataset.log(log_index)
             ego = log.ego[t]
-            future = [actors.get(log, log_index, k) for k in waypoint_ticks(t, pred_np.shape[1], len(log) - 1)]
-            hit = trajectory_collides(trajectory_boxes(pred_np[i], ego), future)
-            expert_hit = trajectory_collides(trajectory_boxes(target_np[i], ego), future)
+            corners, step = stack_steps([actors.get(log, log_index, k) for k in waypoint_ticks(t, pred_np.shape[1], len(log) - 1)])
+            circles = _circles(corners)
+            hit = _collides(trajectory_boxes(pred_np[i], ego), corners, step, circles)
+            expert_hit = _collides(trajectory_boxes(target_np[i], ego), corners, step, circles)
             values = {"ade_m": float(ade[i]), "fde_m": float(fde[i]), "collision_rate": float(hit), "expert_collision_rate": float(expert_hit)}
             for table, key in ((per_log, log_index), (per_command, int(batch["command"][i]))):
                 row = table.setdefault(key, {"samples": 0, **{k: 0.0 for k in METRIC_KEYS}})
