@@ -31,6 +31,7 @@ import numpy as np
 
 from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import DT_S, LIGHT_RED, LIGHT_YELLOW, PEDESTRIAN_RADIUS_M
+from cat_gym.world.vehicles import WHY_EXIT_FULL, WHY_LIGHT, WHY_OBSTACLE, WHY_YIELD, conflict_zones
 from policies.controller import PID
 
 CRUISE_MPS = 8.0
@@ -40,10 +41,31 @@ PEDESTRIAN_MPS = 3.0
 CREEP_MPS = 1.5
 STEP_S = 0.25
 """Time step of the hazard rollouts."""
+CREEP_LOOK_STEPS = 3
+"""Creeping, it brakes only for vehicles it would meet within this many steps (with
+tighter box margins)."""
+
+GATE_LOOKAHEAD_M = 20.0
+"""The expert checks the junction connector it takes next from this far before it."""
+GATE_ACCEL_MPS2 = 1.5
+"""The acceleration the junction check assumes for the expert (it pulls away gently)."""
+FOE_COMFORT_DECEL_MPS2 = 4.5
+"""Background vehicles' comfortable deceleration (``TrafficParams``): one nearer to its
+stop line than it can stop with it is committed to its connector."""
+GATE_GIVE_UP_S = 20.0
+"""After waiting this long at a junction for a vehicle that does not move, the expert
+leaves it to the hazard rollout."""
+GATE_MARGIN_S = 1.0
+"""The expert enters a junction connector only if it would leave each conflict zone this
+long before a crossing vehicle gets there (the margin of the background traffic)."""
+
+_WAITING = np.zeros(8, dtype=np.bool_)
+_WAITING[[WHY_LIGHT, WHY_YIELD, WHY_EXIT_FULL, WHY_OBSTACLE]] = True
+"""Why-codes of background vehicles that, stopped, wait at their line (they yield)."""
 
 # reasons to brake (self.info["hazard"])
-NONE, VEHICLE, PEDESTRIAN, LIGHT = 0, 1, 2, 3
-HAZARD_NAMES = ("none", "vehicle", "pedestrian", "light")
+NONE, VEHICLE, PEDESTRIAN, LIGHT, JUNCTION = 0, 1, 2, 3, 4
+HAZARD_NAMES = ("none", "vehicle", "pedestrian", "light", "junction")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -146,6 +168,82 @@ def _first_conflict(points, yaw, index, lateral_x, lateral_y, plan_speed, steps,
     return best, kind, who
 
 
+@numba.njit(cache=True, nogil=True)
+def _travel_s(d, v, a, vmax):
+    """Seconds to cover ``d`` m from speed ``v`` accelerating at ``a`` up to ``vmax``."""
+    if d <= 0.0:
+        return 0.0
+    v = min(v, vmax)
+    d_acc = (vmax * vmax - v * v) / (2.0 * a)
+    if d <= d_acc:
+        return (math.sqrt(v * v + 2.0 * a * d) - v) / a
+    return (vmax - v) / a + (d - d_acc) / vmax
+
+
+@numba.njit(cache=True, nogil=True)
+def _junction_gate(route_lanes, index, speed, ego_len, plan_mps, lane_junction, lane_len, lane_vmax, lane_light, conflicts,
+                   zones, light_state, v_lane, v_s, v_speed, v_len, v_next, v_why, why_waiting, lookahead):
+    """Whether the expert must wait before the junction connector its route takes next.
+
+    Returns (metres from the ego's centre to the connector's start, or inf if there is no
+    connector within ``lookahead`` or the ego is already on it; the index of a vehicle it
+    yields to, or -1). Like the background traffic it enters only if it would clear each
+    conflict zone of that connector ``GATE_MARGIN_S`` before a vehicle on, or heading
+    for (committed to: too near its line to stop comfortably), a conflicting connector
+    can be there; the others yield to it once it is on its connector."""
+    n = route_lanes.shape[0]
+    if lane_junction[route_lanes[index]] >= 0:
+        return np.inf, -1
+    d_in, a = np.inf, -1
+    for k in range(index + 1, min(index + int(lookahead) + 1, n)):
+        if lane_junction[route_lanes[k]] >= 0:
+            d_in, a = float(k - index), route_lanes[k]
+            break
+    if a < 0:
+        return np.inf, -1
+    front_in = d_in - 0.5 * ego_len
+    for m in range(conflicts.shape[1]):
+        c = conflicts[a, m]
+        if c < 0:
+            break
+        fa, ta, fc, tc = zones[a, m, 0], zones[a, m, 1], zones[a, m, 2], zones[a, m, 3]
+        t_enter = _travel_s(front_in + fa, speed, GATE_ACCEL_MPS2, plan_mps)
+        t_clear = _travel_s(front_in + ta + ego_len, speed, GATE_ACCEL_MPS2, plan_mps) + GATE_MARGIN_S
+        for i in range(v_lane.shape[0]):
+            li = v_lane[i]
+            if li == c:
+                to_zone = fc - (v_s[i] + 0.5 * v_len[i])
+                if v_s[i] - 0.5 * v_len[i] >= tc:
+                    continue  # past the zone
+            elif v_next[i] == c:
+                to_line = lane_len[li] - v_s[i] - 0.5 * v_len[i]
+                if to_line > 40.0:
+                    continue
+                if not (v_speed[i] > 1.0 and to_line < v_speed[i] * v_speed[i] / (2.0 * FOE_COMFORT_DECEL_MPS2) + 1.0):
+                    continue  # it can still stop: it yields to the ego once the ego is on its connector
+                to_zone = to_line + fc
+            else:
+                continue
+            v = v_speed[i]
+            t_foe = 0.0 if to_zone <= 0.0 else _travel_s(to_zone, v, 1.5, max(lane_vmax[c], 1.0))
+            if t_foe >= t_clear:
+                continue
+            # it is there before the ego has left: fine only if it has left before the ego gets there
+            t_gone = _travel_s(to_zone + (tc - fc) + v_len[i], v, 1.5, max(lane_vmax[c], 1.0)) + GATE_MARGIN_S
+            if t_gone > t_enter:
+                return d_in, i
+    return d_in, -1
+
+
+def _leader_like(pose, x: float, y: float, yaw: float) -> bool:
+    """Whether a vehicle at ``pose`` is ahead of the ego in its lane, heading the same way."""
+    dx, dy = float(pose[0]) - x, float(pose[1]) - y
+    fwd = math.cos(yaw) * dx + math.sin(yaw) * dy
+    side = -math.sin(yaw) * dx + math.cos(yaw) * dy
+    dyaw = abs((float(pose[2]) - yaw + math.pi) % (2.0 * math.pi) - math.pi)
+    return fwd > 0.0 and abs(side) < 1.5 and dyaw < math.radians(30.0)
+
+
 class Expert:
     """Privileged rule-based driver: ``act(env) -> [steer, acceleration]``."""
 
@@ -164,6 +262,7 @@ class Expert:
         self._blocked_s = 0.0
         self._creep_s = 0.0
         self._stopping = False
+        self._gate_wait_s = 0.0
 
     def reset(self, env=None) -> None:
         self.turn.reset()
@@ -172,6 +271,7 @@ class Expert:
         self._blocked_s = 0.0
         self._creep_s = 0.0
         self._stopping = False
+        self._gate_wait_s = 0.0
 
     def act(self, env, obs=None) -> np.ndarray:
         u = env.unwrapped
@@ -211,6 +311,24 @@ class Expert:
                     target = min(target, math.sqrt(2.0 * 2.0 * gap))
                     if target < 0.5:
                         target, hazard = 0.0, LIGHT
+        # the junction ahead: wait at its edge for crossing traffic (its turn to go)
+        tr = world.traffic
+        gate_m, gate_who = _junction_gate(route.lane, tracker.index, speed, length, TURN_MPS if turn else JUNCTION_MPS,
+                                          town.lane_junction, town.lane_length_m, tr.lane_max_speed, town.lane_light, town.lane_conflicts,
+                                          conflict_zones(town), world.lights.state, tr.lane, tr.s, tr.speed, tr.length, tr.next_lane,
+                                          tr.why, _WAITING, GATE_LOOKAHEAD_M)
+        if gate_who >= 0 and self._gate_wait_s > GATE_GIVE_UP_S and tr.speed[gate_who] < 0.1:
+            gate_who = -1  # it waits for something else: after so long, the rollout below decides
+        if gate_who >= 0:
+            gap = gate_m - 0.5 * length - 0.5
+            if gap > speed * speed / (2.0 * 4.0) - 0.5:  # it can still stop before the junction
+                if gap < 0.5:
+                    target, hazard = 0.0, max(hazard, JUNCTION)
+                else:
+                    target = min(target, math.sqrt(2.0 * 2.0 * gap))
+                    if target < 0.5:
+                        target, hazard = 0.0, max(hazard, JUNCTION)
+        self._gate_wait_s = self._gate_wait_s + DT_S if hazard == JUNCTION else 0.0
         # vehicles and pedestrians
         in_junction = junction_m < 15.0
         creeping = self._creep_s > 0.0
@@ -219,15 +337,17 @@ class Expert:
         steps = int(round(horizon_s / STEP_S))
         lat_x = x - route.points[tracker.index, 0]
         lat_y = y - route.points[tracker.index, 1]
-        k, kind, who = _first_conflict(route.points, route.yaw, tracker.index, lat_x, lat_y, plan, steps, STEP_S, 0.5 * length + 0.5,
-                                       0.5 * width + 0.25, x, y, yaw, world.traffic.pose, world.traffic.speed, world.traffic.yaw_rate,
+        margin_l, margin_w = (0.2, 0.1) if creeping else (0.5, 0.25)
+        k, kind, who = _first_conflict(route.points, route.yaw, tracker.index, lat_x, lat_y, plan, steps, STEP_S, 0.5 * length + margin_l,
+                                       0.5 * width + margin_w, x, y, yaw, world.traffic.pose, world.traffic.speed, world.traffic.yaw_rate,
                                        world.traffic.size, ped.pose, ped.current_speed(), PEDESTRIAN_RADIUS_M + 0.3, 40.0,
-                                       3 if creeping else 0)
+                                       CREEP_LOOK_STEPS if creeping else 0)
         if k >= 0:
             hazard = max(hazard, VEHICLE if kind == 1 else PEDESTRIAN) if hazard != LIGHT else hazard
             target = 0.0
-        # deadlock: waiting for a vehicle that does not move either
-        if hazard == VEHICLE and speed < 0.2:
+        # deadlock: waiting for a vehicle that does not move either (and that is not just
+        # the one ahead of it in its lane: creeping up to that helps nobody)
+        if hazard == VEHICLE and speed < 0.2 and not _leader_like(world.traffic.pose[who], x, y, yaw):
             self._blocked_s += DT_S
         elif hazard != VEHICLE:
             self._blocked_s = 0.0
@@ -236,7 +356,7 @@ class Expert:
         if creeping:
             self._creep_s -= DT_S
             if hazard == NONE or (hazard == VEHICLE and k < 0):
-                target = max(target, CREEP_MPS)
+                target = CREEP_MPS  # slowly: it looks only CREEP_LOOK_STEPS ahead
         # controls
         angle = math.degrees(math.atan2(aim_y, aim_x)) / 90.0 if aim_x * aim_x + aim_y * aim_y > 0.25 else 0.0
         steer_left = float(np.clip(self.turn.step(angle), -1.0, 1.0))

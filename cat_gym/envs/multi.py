@@ -261,6 +261,8 @@ class CatUrbanMultiEnv(ParallelEnv):
         num_pedestrians = s.num_pedestrians if s.num_pedestrians is not None else PEDESTRIANS[s.traffic]
         poses = [(float(r.points[0, 0]), float(r.points[0, 1]), float(r.yaw[0])) for r, _ in chosen]
         self.world.reset(rng, poses[0], num_vehicles, num_pedestrians, extra_egos=poses[1:])
+        for k, (route, _) in enumerate(chosen):
+            self.world.set_ego_route(k, route.lane)
         if not s.sudden_crossings:
             self.world.pedestrians.sudden_crossing_per_s = 0.0
 

@@ -171,6 +171,7 @@ class CatUrbanEnv(gym.Env):
         num_pedestrians = s.num_pedestrians if s.num_pedestrians is not None else PEDESTRIANS[s.traffic]
         start = self.route.points[0]
         self.world.reset(rng, (float(start[0]), float(start[1]), float(self.route.yaw[0])), num_vehicles, num_pedestrians)
+        self.world.set_ego_route(0, self.route.lane)
         if not s.sudden_crossings:
             self.world.pedestrians.sudden_crossing_per_s = 0.0
         self.tracker = RouteTracker(self.route)

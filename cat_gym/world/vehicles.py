@@ -14,8 +14,8 @@ a handful of vectorised operations:
   conflicting connectors take turns, first come first served (turning traffic a
   little later), and the one whose turn it is waits until its conflict zones are
   clear in time of the vehicles that can no longer stop;
-* obstacles on the way ahead (a band along the lanes it will follow): the egos and
-  the pedestrians on the road;
+* obstacles on the way ahead: the egos (its box slid along the lanes it will follow
+  until it meets theirs) and the pedestrians on the road (a band along those lanes);
 * IDM longitudinal control (own parameters, see REFERENCE.md for highway-env's),
   then motion along the lane polylines;
 * lane changes on multi-lane roads when the neighbour lane has clearly more room
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import (
     DT_S,
     LIGHT_GREEN,
@@ -459,6 +460,43 @@ def _along_path(lane, s, next_lane, ox, oy, half_band, reach, lane_len, lane_sta
 
 
 @numba.njit(cache=True)
+def _path_box_hit(lane, s, next_lane, half_len, half_wid, bx, by, byaw, bhl, bhw, reach, lane_len, lane_start,
+                  lane_num_points, lane_step, points, point_yaw, successors, num_succ):
+    """How far (m, along the lanes) a vehicle at ``s`` on ``lane`` can move its centre
+    along the lanes it will follow (``lane``, ``next_lane``, and on through lanes with one
+    successor) before its box (half extents ``half_len, half_wid``) touches the box
+    ``(bx, by, byaw, bhl, bhw)``, looking ``reach`` m ahead; 0 if they touch already,
+    inf if not within ``reach``. Exact boxes, so that a vehicle does not stop for an ego
+    beside its path (an ego waiting for it would wait for ever)."""
+    bc, bs = math.cos(byaw), math.sin(byaw)
+    prev = 0.0
+    ahead = 0.0
+    for depth in range(3):
+        step = lane_step[lane]
+        first = int(s / step) + 1 if depth == 0 else 0
+        p0 = lane_start[lane]
+        for q in range(first, lane_num_points[lane]):
+            d = ahead + q * step - (s if depth == 0 else 0.0)
+            if d > reach:
+                return np.inf
+            h = point_yaw[p0 + q]
+            if rects_overlap(points[p0 + q, 0], points[p0 + q, 1], math.cos(h), math.sin(h), half_len, half_wid,
+                             bx, by, bc, bs, bhl, bhw):
+                return prev
+            prev = d
+        ahead += lane_len[lane] - (s if depth == 0 else 0.0)
+        if depth == 0:
+            lane = next_lane
+        elif num_succ[lane] == 1:
+            lane = successors[lane, 0]
+        else:
+            break
+        if lane < 0:
+            break
+    return np.inf
+
+
+@numba.njit(cache=True)
 def _passes_before_red(to_line, v, a, vmax, state, in_state_s):
     """Whether a vehicle ``to_line`` m before the stop line of a light that has been in
     ``state`` for ``in_state_s`` would pass the line (at half the acceleration ``a``)
@@ -744,30 +782,35 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 gap = g
                 lead_v = 0.0
                 cause = stop_of[i]
-        # obstacles on the way ahead (a band along the lanes it will follow): the egos and
-        # the pedestrians on the road
+        # obstacles on the way ahead: the egos (exact boxes along the lanes it will follow)
+        # and the pedestrians on the road (a band along them)
         reach = 8.0 + 2.0 * speed[i]
         for k in range(num_egos + obstacles.shape[0]):
             if k < num_egos:
                 ox, oy = ego[k, 0], ego[k, 1]
             else:
-                ox, oy, hw, hl = obstacles[k - num_egos, 0], obstacles[k - num_egos, 1], 0.9, 0.9
+                ox, oy = obstacles[k - num_egos, 0], obstacles[k - num_egos, 1]
             dx = ox - xy[i, 0]
             dy = oy - xy[i, 1]
-            if dx * dx + dy * dy >= reach * reach:
+            if dx * dx + dy * dy >= (reach + 6.0) * (reach + 6.0):
                 continue
-            if k < num_egos:  # the ego's half extents across and along this vehicle's heading
-                ca, sa = abs(math.cos(ego[k, 2] - yaw[i])), abs(math.sin(ego[k, 2] - yaw[i]))
-                hw = 0.5 * (ego[k, 5] * ca + ego[k, 4] * sa)
-                hl = 0.5 * (ego[k, 4] * ca + ego[k, 5] * sa)
-            d = _along_path(li, s[i], next_lane[i], ox, oy, 0.5 * width[i] + hw + 0.3 + abs(lateral[i]), reach,
-                            lane_len, lane_start, lane_num_points, lane_step, points, successors, num_succ)
-            if d < np.inf:
-                g = max(d - 0.5 * length[i] - hl, 0.0)
-                if g < gap:
-                    gap = g
-                    lead_v = 0.0
-                    cause = WHY_OBSTACLE
+            if k < num_egos:
+                # its own box, a little larger, slid along its way until it meets the ego's
+                own = math.cos(yaw[i]) * dx + math.sin(yaw[i]) * dy
+                if own < -0.5 * length[i]:
+                    continue  # behind it
+                d = _path_box_hit(li, s[i], next_lane[i], 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
+                                  ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], reach, lane_len, lane_start,
+                                  lane_num_points, lane_step, points, point_yaw, successors, num_succ)
+                g = d
+            else:
+                d = _along_path(li, s[i], next_lane[i], ox, oy, 0.5 * width[i] + 0.9 + 0.3 + abs(lateral[i]), reach,
+                                lane_len, lane_start, lane_num_points, lane_step, points, successors, num_succ)
+                g = max(d - 0.5 * length[i] - 0.9, 0.0)
+            if g < gap:
+                gap = g
+                lead_v = 0.0
+                cause = WHY_OBSTACLE
         # IDM
         nl = next_lane[i]
         nl0 = nl if nl >= 0 else li

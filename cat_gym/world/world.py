@@ -33,6 +33,8 @@ EGO_ACTOR_ID_BASE = 900_000
 """Ego ``k`` appears in the other egos' snapshots and collision records as vehicle id ``900_000 + k``."""
 EGO_LANE_MATCH_M = 2.0
 """An ego farther than this from its matched lane is off every lane for background traffic."""
+ROUTE_LANE_MATCH_M = 1.5
+"""An ego within this of a lane of its planned route (``World.set_ego_route``) is matched to it."""
 
 _INDEX_CACHE: dict[str, LaneIndex] = {}
 _NO_MATCH = LaneMatch(-1, -1, 0.0, float("inf"), 0.0)
@@ -75,6 +77,7 @@ class World:
         self.ego_active = np.ones(n, dtype=bool)
         self.ego_controls = [np.zeros(3) for _ in range(n)]
         self.ego_matches = [_NO_MATCH] * n
+        self.ego_route_lanes: list[np.ndarray | None] = [None] * n
         self.histories: list[deque[Snapshot]] = [deque(maxlen=HISTORY_TICKS) for _ in range(n)]
         self.history = self.histories[0]
         # traffic inputs of the single-ego tick, written in place each tick
@@ -121,9 +124,30 @@ class World:
         self.ego_active[k] = False
         self.egos[k, 3:5] = 0.0
 
+    def set_ego_route(self, k: int, lanes) -> None:
+        """Tell the world the lanes that ego ``k`` plans to follow (its route): where lanes
+        overlap (the connectors of a junction fan out from one stop line) the ego is
+        matched to the one it takes, as if it signalled, so that background vehicles yield
+        to it on the right connector. None forgets the plan. Call after ``reset``."""
+        if lanes is None:
+            self.ego_route_lanes[k] = None
+        else:
+            mask = np.zeros(len(self.town.lane_length_m), dtype=bool)
+            mask[np.asarray(lanes, dtype=np.int64)] = True
+            self.ego_route_lanes[k] = mask
+        self.ego_matches[k] = _NO_MATCH
+        self._match_ego(k)
+
     def _match_ego(self, k: int) -> None:
         x, y, yaw = self.egos[k, :3].tolist()
         m = self.ego_matches[k]
+        plan = self.ego_route_lanes[k]
+        if plan is not None and not (m.lane >= 0 and plan[m.lane] and m.distance_m < 1.0):
+            # a lane of its route within reach comes first (then the fast path below)
+            m2 = self.lane_index.nearest(x, y, yaw, max_heading_error_rad=np.deg2rad(60.0), lane_mask=plan)
+            if m2.lane >= 0 and m2.distance_m < ROUTE_LANE_MATCH_M:
+                self.ego_matches[k] = m2
+                return
         if m.lane >= 0 and m.distance_m < 1.0:
             # fast path: still close to the lane matched last tick
             m2 = self.lane_index.nearest_on_lane(m.lane, m.point, x, y, yaw)
