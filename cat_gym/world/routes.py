@@ -137,8 +137,13 @@ def plan_route(town: TownMap, start: tuple[int, float], goal: tuple[int, float])
         if nxt_how in ("left", "right"):
             nxt_lane = seq[k + 1][0]
             change_s = min(max(s + 2.0, min(s + 0.35 * (length - s), length - LANE_CHANGE_LENGTH_M - 2.0)), length - 1.0)
-            pieces.append((_lane_piece(town, lane, s, change_s), lane, int(town.lane_turn[lane])))
             ratio = float(town.lane_length_m[nxt_lane]) / max(length, 1e-6)
+            if k + 1 == len(seq) - 1:
+                # into the goal's lane: land before the goal, or the route would run past it
+                change_s = min(change_s, (goal_s - 1.0) / ratio - LANE_CHANGE_LENGTH_M)
+                if change_s < s:
+                    raise RouteNotFound(f"no room to change into lane {nxt_lane} before the goal at s={goal_s:.1f} m")
+            pieces.append((_lane_piece(town, lane, s, change_s), lane, int(town.lane_turn[lane])))
             land_s = min((change_s + LANE_CHANGE_LENGTH_M) * ratio, float(town.lane_length_m[nxt_lane]) - 0.5)
             pieces.append((_lane_change_points(town, lane, nxt_lane, change_s, land_s), nxt_lane,
                            CHANGELANELEFT if nxt_how == "left" else CHANGELANERIGHT))

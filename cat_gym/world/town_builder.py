@@ -37,6 +37,8 @@ LANE_SAMPLE_STEP_M = 0.5
 SIDEWALK_WIDTH_M = 3.0
 CROSSWALK_DEPTH_M = 3.0
 PARKING_STRIP_M = 2.5
+STATIC_LANE_CLEARANCE_M = 0.3
+"""Static objects keep at least this far outside the edge of every lane."""
 
 
 @dataclass
@@ -447,6 +449,37 @@ def build_town(spec: TownSpec) -> TownMap:
                      crosswalk_quads, sidewalk_quads, walk_p0, walk_p1, walk_next, walk_light, walk_cross, statics, spawn_lane, spawn_s)
 
 
+def _clear_of_lanes(boxes: np.ndarray, points: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+    """(N,) bool: which boxes ``[x, y, yaw, length, width]`` stay farther than
+    ``clearance[j]`` from every lane point ``points[j]``."""
+    keep = np.ones(len(boxes), dtype=bool)
+    if len(boxes) == 0:
+        return keep
+    cell = 8.0
+    keys = np.floor(points / cell).astype(np.int64)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    sorted_keys = keys[order]
+    uniq, first, counts = np.unique(sorted_keys, axis=0, return_index=True, return_counts=True)
+    where = {(int(a), int(b)): (int(f), int(c)) for (a, b), f, c in zip(uniq, first, counts)}
+    reach = float(clearance.max())
+    for k, (x, y, yaw, length, width) in enumerate(boxes):
+        r = 0.5 * float(np.hypot(length, width)) + reach
+        cx0, cx1 = int(np.floor((x - r) / cell)), int(np.floor((x + r) / cell))
+        cy0, cy1 = int(np.floor((y - r) / cell)), int(np.floor((y + r) / cell))
+        idx = [order[f:f + c] for gx in range(cx0, cx1 + 1) for gy in range(cy0, cy1 + 1)
+               if (f_c := where.get((gx, gy))) is not None for f, c in [f_c]]
+        if not idx:
+            continue
+        idx = np.concatenate(idx)
+        d = points[idx] - (x, y)
+        c, s = np.cos(yaw), np.sin(yaw)
+        lx = np.maximum(np.abs(c * d[:, 0] + s * d[:, 1]) - 0.5 * length, 0.0)
+        ly = np.maximum(np.abs(-s * d[:, 0] + c * d[:, 1]) - 0.5 * width, 0.0)
+        if np.any(lx * lx + ly * ly < clearance[idx] ** 2):
+            keep[k] = False
+    return keep
+
+
 def _assemble(spec, lanes, light_p0, light_p1, light_lane, light_junction, light_group, nodes, junction_nodes, radius,
               crosswalk_quads, sidewalk_quads, walk_p0, walk_p1, walk_next, walk_light, walk_cross, statics, spawn_lane, spawn_s) -> TownMap:
     points, yaws, s_all, lane_of, starts, counts, steps, lengths = [], [], [], [], [], [], [], []
@@ -466,6 +499,12 @@ def _assemble(spec, lanes, light_p0, light_p1, light_lane, light_junction, light
         offset += len(pts)
     lane_points = np.concatenate(points)
     statics_arr = np.array([s[:5] for s in statics], dtype=np.float64).reshape(-1, 5)
+    # a road that crosses a block of another (a diagonal one) must not run through its
+    # buildings, poles or parked cars: drop those that reach into any lane
+    lane_widths = np.concatenate([np.full(len(p), ln.width) for p, ln in zip(points, lanes)])
+    keep = _clear_of_lanes(statics_arr, lane_points, 0.5 * lane_widths + STATIC_LANE_CLEARANCE_M)
+    statics = [st for st, k in zip(statics, keep) if k]
+    statics_arr = statics_arr[keep]
     all_xy = [lane_points]
     if len(statics_arr):
         all_xy.append(statics_arr[:, :2])
