@@ -93,6 +93,38 @@ def test_expert_stops_for_a_crossing_pedestrian():
     assert info["route_completion"] > 50.0
 
 
+def test_lead_vehicle_brakes_hard_and_the_expert_stops_behind_it():
+    env = CatUrbanEnv(town="Town02", traffic="regular", num_pedestrians=0)
+    env.reset(seed=0, options={"route": 0})
+    route, town = env.route, env.world.town
+    # a point of the route with 50 m of the same road lane after it
+    at = next(i for i in range(30, len(route.points) - 60)
+              if town.lane_junction[route.lane[i]] < 0 and np.all(route.lane[i : i + 50] == route.lane[i]))
+    env.reset(seed=0, options={"route": 0, "scenarios": (Scenario("lead_vehicle_brake", float(at), trigger_m=0.0),)})
+    expert = Expert()
+    expert.reset(env)
+    lead, speeds, hazards = [], [], []
+
+    def watch(env, agent):
+        if env.scenarios.fired and not lead:
+            lead.append(env.scenarios._timed[0][1])
+        if lead:
+            tr, ego = env.world.traffic, env.world.ego
+            speeds.append(float(tr.speed[lead[0]]))
+            hazards.append(agent.info["hazard"])
+            assert tr.lane[lead[0]] == env.world.ego_match.lane or len(speeds) > 60
+            assert np.hypot(*(tr.xy[lead[0]] - ego[:2])) > 0.5 * (tr.length[lead[0]] + ego[5])
+
+    info = drive(env, expert, max_ticks=1500, each=watch)
+    assert lead, "the scenario did not fire"
+    top = int(np.argmax(speeds[:15]))
+    stop = next(k for k in range(top, len(speeds)) if speeds[k] < 0.05)
+    assert speeds[top] > 2.0 and (speeds[top] - speeds[stop]) / ((stop - top) * 0.1) > 6.0, "the lead vehicle did not brake hard"
+    assert "vehicle" in hazards
+    assert not any(r["kind"] == "vehicle" for r in env.scorer.infractions)
+    assert info["route_completion"] > 30.0
+
+
 def test_waypoint_controller_follows_straight_and_curved_waypoints():
     ctrl = WaypointController()
     straight = np.stack([np.arange(1, 11) * 1.5, np.zeros(10)], axis=1)  # 6 m/s
@@ -124,6 +156,7 @@ def test_suites_are_fixed_by_code():
     assert all(s.traffic == "dense" for s in longest6)
     assert sum(len(s.scenarios) for s in longest6) > 36
     assert any(sc.behind_parked_car for s in longest6 for sc in s.scenarios)
+    assert sum(sc.kind == "lead_vehicle_brake" for s in longest6 for sc in s.scenarios) >= 36
     assert len(get_suite("train")) == 3200
     assert {s.town for s in get_suite("town0205")} == {"Town02", "Town05"}
     a, b = longest6[7].build_route(), longest6[7].build_route()

@@ -31,6 +31,8 @@ from cat_gym.world.weather import WEATHER_NAMES
 SUITE_NAMES = ("train", "longest6", "town0205", "quick")
 LONGEST6_MAX_M = 2000.0
 """Longest6 candidates are at most this long (CARLA's Longest6 routes are about 1-2 km)."""
+LEAD_BRAKE_ROOM_M = 50.0
+"""A lead-vehicle scenario needs the route to stay on its road lane this far."""
 TRAINING_ROUTES_PER_TOWN = 400
 
 
@@ -39,7 +41,9 @@ class Scenario:
     """A scripted event along a route, triggered when the ego is ``trigger_m`` before it."""
 
     kind: str
-    """``pedestrian_crossing`` (a pedestrian steps onto the road across the route)."""
+    """``pedestrian_crossing`` (a pedestrian steps onto the road across the route) or
+    ``lead_vehicle_brake`` (a vehicle ahead in the ego's lane stops hard); see
+    ``cat_gym.envs.scenarios``."""
     route_s_m: float
     """Where along the route (metres from its start)."""
     side: int = 1
@@ -132,6 +136,23 @@ def _scenarios_along(town, route: Route, rng: np.random.Generator) -> tuple:
     return tuple(out)
 
 
+def _lead_brakes_along(town, route: Route, rng: np.random.Generator) -> tuple:
+    """A lead vehicle braking hard every 300-500 m, where the route keeps to one road lane
+    for the next ``LEAD_BRAKE_ROOM_M``."""
+    out = []
+    s = float(rng.uniform(150.0, 300.0))
+    while s < route.length_m - LEAD_BRAKE_ROOM_M - 10.0:
+        i = int(s)
+        lane = int(route.lane[i])
+        ahead = route.lane[i : i + int(LEAD_BRAKE_ROOM_M)]
+        if town.lane_junction[lane] < 0 and np.all(ahead == lane):
+            out.append(Scenario("lead_vehicle_brake", s, trigger_m=0.0))
+            s += float(rng.uniform(300.0, 500.0))
+        else:
+            s += 10.0
+    return tuple(out)
+
+
 def _longest6() -> list[RouteSpec]:
     specs = []
     weathers = np.random.default_rng(66).permutation(len(WEATHER_NAMES))
@@ -150,7 +171,10 @@ def _longest6() -> list[RouteSpec]:
             route = _chain(town, stops)
             srng = np.random.default_rng([61, _town_number(town_name), k])
             weather = WEATHER_NAMES[int(weathers[6 * t + k])]
-            specs.append(RouteSpec("longest6", len(specs), town_name, weather, "dense", legs=stops, scenarios=_scenarios_along(town, route, srng)))
+            lead_rng = np.random.default_rng([62, _town_number(town_name), k])
+            scenarios = tuple(sorted(_scenarios_along(town, route, srng) + _lead_brakes_along(town, route, lead_rng),
+                                     key=lambda sc: sc.route_s_m))
+            specs.append(RouteSpec("longest6", len(specs), town_name, weather, "dense", legs=stops, scenarios=scenarios))
     return specs
 
 

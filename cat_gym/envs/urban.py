@@ -222,7 +222,7 @@ class CatUrbanEnv(gym.Env):
         self._last_control = world.tick(float(steer), float(accel))
         t1 = time.perf_counter()
         self.tracker.update(*world.ego[:3])
-        if self.scenarios.pending:
+        if self.scenarios.active:
             self.scenarios.update(world, self.tracker)
         new = self.scorer.update(world, self.tracker, prev_front, prev_xy)
         self.profile["world"] += t1 - t0

@@ -186,6 +186,8 @@ class BackgroundTraffic:
         self.half_diagonal = np.zeros(n)
         self._gap = np.full(n, np.inf)
         self._perm = np.arange(n, dtype=np.int64)  # the vehicles in (lane, s) order, kept from tick to tick
+        self.brake_s = np.zeros(n)
+        """Seconds of forced full braking left per vehicle (``brake_hard``; scenarios)."""
         self.why = np.zeros(n, dtype=np.int8)
         """What each vehicle braked for on the last tick (``WHY_*``: the nearest of its leader,
         a stop point or an obstacle; ``WHY_FREE`` when nothing was in reach)."""
@@ -267,6 +269,28 @@ class BackgroundTraffic:
         self.xy, self.yaw, self.yaw_rate, self.pose = xy, yaw, yaw_rate, pose
         self.x, self.y = xy[:, 0], xy[:, 1]
 
+    def brake_hard(self, i: int, seconds: float) -> None:
+        """Vehicle ``i`` brakes with its full deceleration for ``seconds`` (and stands while
+        stopped), whatever is ahead: the lead vehicle of a scenario."""
+        if not 0 <= int(i) < self.count:
+            raise ValueError(f"no vehicle {i}: there are {self.count}")
+        self.brake_s[int(i)] = max(float(seconds), 0.0)
+
+    def place(self, i: int, lane: int, s: float, speed: float, rng: np.random.Generator) -> None:
+        """Move vehicle ``i`` to arc length ``s`` of ``lane`` at ``speed`` (a scenario's actor)."""
+        if not 0 <= int(i) < self.count:
+            raise ValueError(f"no vehicle {i}: there are {self.count}")
+        if not 0.0 <= s <= self.town.lane_length_m[lane]:
+            raise ValueError(f"s={s:.1f} m is off lane {lane} (length {self.town.lane_length_m[lane]:.1f} m)")
+        i = int(i)
+        self.lane[i], self.s[i], self.speed[i] = int(lane), float(s), max(float(speed), 0.0)
+        self.lateral[i], self.wait_s[i], self.brake_s[i] = 0.0, 0.0, 0.0
+        self.next_lane[i] = self._choose_next(self.lane[i : i + 1], rng)[0]
+        yaw_rate = self.yaw_rate.copy()
+        self._update_poses()
+        yaw_rate[i] = 0.0
+        self.yaw_rate = yaw_rate
+
     # ------------------------------------------------------------------------------------
     def step(self, rng: np.random.Generator, light_state: np.ndarray, egos: np.ndarray, ego_lanes: np.ndarray, ego_s: np.ndarray,
              obstacle_xy: np.ndarray, dt_s: float = DT_S) -> None:
@@ -294,6 +318,7 @@ class BackgroundTraffic:
             t.lane_length_m, t.lane_light, self.is_connector, t.lane_conflicts, self.conflict_zones, self._turn_delay, self.lane_max_speed, t.lane_successors,
             self.num_successors, t.lane_start, t.lane_num_points, t.lane_step_m, t.lane_points, t.lane_point_yaw,
             light_state, egos, ego_lanes, ego_s, obstacle_xy, self._idm, dt_s, LANE_CHANGE_LATERAL_MPS * dt_s, xy, yaw, yaw_rate, pose,
+            self.brake_s,
         )
         # new arrays every tick: snapshots may keep references to the old ones
         self.xy, self.yaw, self.yaw_rate, self.pose = xy, yaw, yaw_rate, pose
@@ -672,7 +697,7 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_c
 def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, yaw, rnd, lateral, why, light_clock, perm,
                   lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
                   lane_start, lane_num_points, lane_step, points, point_yaw, light_state,
-                  ego, ego_lane, ego_s, obstacles, idm, dt, lateral_step, xy_out, yaw_out, yaw_rate_out, pose_out):
+                  ego, ego_lane, ego_s, obstacles, idm, dt, lateral_step, xy_out, yaw_out, yaw_rate_out, pose_out, brake_s):
     """One tick of all vehicles: leaders, stop points, obstacles, IDM, motion along lanes.
 
     Updates ``lane, s, speed, next_lane, wait_s, why`` and ``light_clock`` (per light: its
@@ -826,6 +851,9 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             q = s_star / max(gap, 0.1)
             acc -= a_max * q * q
         acc = min(max(acc, -b_max), a_max)
+        if brake_s[i] > 0.0:  # a scripted emergency stop (``brake_hard``)
+            acc = -b_max
+            brake_s[i] = max(brake_s[i] - dt, 0.0)
         new_v = max(v + acc * dt, 0.0)
         s[i] += 0.5 * (v + new_v) * dt
         speed[i] = new_v
