@@ -38,6 +38,25 @@ class CollectConfig:
     """Only these suite positions (None: all)."""
 
 
+def command_line(cfg: CollectConfig) -> str:
+    """The ``cat-gym collect`` command that repeats this collection."""
+    text = f"cat-gym collect --suite {cfg.suite} --out {cfg.out} --workers {cfg.workers} --seed {cfg.seed}"
+    if cfg.agent != "expert":
+        text += f" --agent {cfg.agent}"
+    if cfg.weather_every != CollectConfig.weather_every:
+        text += f" --weather-every {cfg.weather_every}"
+    if cfg.routes is not None:
+        parts, routes, k = [], sorted(set(cfg.routes)), 0
+        while k < len(routes):
+            j = k
+            while j + 1 < len(routes) and routes[j + 1] == routes[j] + 1:
+                j += 1
+            parts.append(str(routes[k]) if j == k else f"{routes[k]}:{routes[j] + 1}")
+            k = j + 1
+        text += " --routes " + ",".join(parts)
+    return text
+
+
 def log_name(spec: RouteSpec) -> str:
     return f"{spec.index:04d}_{spec.town}.h5"
 
@@ -141,7 +160,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     summary = {"config": asdict(cfg), "routes_written": sum("error" not in r for r in done), "errors": [r for r in done if "error" in r],
                "ticks": ticks, "wall_s": round(wall, 1), "ticks_per_s_per_worker": round(ticks / busy, 1) if busy else None,
                "bytes_per_tick": round(sum(r["bytes"] for r in done) / ticks, 1) if ticks else None,
-               "command": f"cat-gym collect --suite {cfg.suite} --out {cfg.out} --workers {cfg.workers} --seed {cfg.seed}"}
+               "command": command_line(cfg)}
     if done:
         (out / f"collection_{int(time.time())}.json").write_text(json.dumps({**summary, "routes": done}, indent=2))
     return summary
