@@ -23,7 +23,7 @@ from cat_gym.cli import main
 from cat_gym.criteria.scoring import ROUTE_STATUSES
 from cat_gym.data.collect import CollectConfig, collect
 from cat_gym.data.dataset import SceneLogDataset
-from cat_gym.training.common import atomic_torch_save, load_checkpoint, make_checkpoint
+from cat_gym.training.common import EpochSampler, atomic_torch_save, evenly_spaced, load_checkpoint, make_checkpoint
 from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
 from cat_gym.world.geometry import box_corners
 from policies.losses import teacher_bc_loss
@@ -167,6 +167,23 @@ def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
         load_checkpoint(path, kind="student")
     with pytest.raises(FileNotFoundError):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_chunked_sampling_reads_blocks_of_ticks_interleaved():
+    sampler = EpochSampler(1000, 256, seed=3, chunk=8, group=4)
+    sampler.set_epoch(1)
+    order = list(sampler)
+    assert len(order) == 256 == len(set(order)) and all(0 <= i < 1000 for i in order)
+    block = np.array(order[:32]).reshape(8, 4)  # tick-major over 4 blocks of 8
+    assert (np.diff(block, axis=0) == 1).all() and (block[0] % 8 == 0).all()
+    assert order != list(EpochSampler(1000, 256, seed=3, chunk=8, group=4)), "each epoch draws other blocks"
+    sampler.set_epoch(1)
+    assert list(sampler) == order
+    assert len(list(EpochSampler(10, 40, chunk=8))) == 40  # more samples than ticks: blocks drawn again
+    val = evenly_spaced(1000, 64, chunk=8)
+    assert len(val) == 64 and val == sorted(val) and val[0] == 0 and val[-1] == 999
+    with pytest.raises(ValueError, match="chunk"):
+        EpochSampler(10, 5, chunk=0)
 
 
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):

@@ -122,12 +122,16 @@ class EpochSampler(Sampler[int]):
     Call ``set_epoch`` before iterating; a resumed run draws the same epochs again.
     """
 
-    def __init__(self, size: int, num_samples: int | None = None, seed: int = 0):
+    def __init__(self, size: int, num_samples: int | None = None, seed: int = 0, chunk: int = 1, group: int = 32):
         if size < 1:
             raise ValueError("the dataset is empty: no sample to draw")
         if num_samples is not None and (isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1):
             raise ValueError(f"samples per epoch must be None or a positive integer, got {num_samples!r}")
+        for name, value in (("chunk", chunk), ("group", group)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.size, self.num_samples, self.seed, self.epoch = int(size), num_samples, int(seed), 0
+        self.chunk, self.group = int(chunk), int(group)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -137,18 +141,44 @@ class EpochSampler(Sampler[int]):
 
     def __iter__(self) -> Iterator[int]:
         rng = np.random.default_rng([self.seed, self.epoch])
+        if self.chunk > 1:
+            return iter(self._chunked(rng).tolist())
         if self.num_samples is None:
             order = rng.permutation(self.size)
         else:
             order = rng.choice(self.size, size=self.num_samples, replace=self.num_samples > self.size)
         return iter(order.tolist())
 
+    def _chunked(self, rng: np.random.Generator) -> np.ndarray:
+        """Random blocks of ``chunk`` consecutive indices, interleaved ``group`` blocks at a
+        time: block 1 tick 1, block 2 tick 1, ..., block 1 tick 2, ... A scene log is read
+        nearly in order within each block (its snapshots cached), which is many times faster
+        than a fresh random tick per sample, while a batch still mixes ``group`` places."""
+        c = self.chunk
+        blocks = -(-self.size // c)
+        want = len(self)
+        out, got = [], 0
+        while got < want:  # every block once in random order, then again (more samples than ticks)
+            starts = rng.permutation(blocks) * c
+            for g in range(0, len(starts), self.group):
+                idx = (starts[g : g + self.group][None, :] + np.arange(c)[:, None]).reshape(-1)  # (chunk, group): tick-major
+                idx = idx[idx < self.size]
+                out.append(idx)
+                got += len(idx)
+                if got >= want:
+                    break
+        return np.concatenate(out)[:want]
 
-def evenly_spaced(size: int, count: int | None) -> list[int]:
-    """``count`` indices spread evenly over ``range(size)`` (all of them when ``count`` is None or larger)."""
+
+def evenly_spaced(size: int, count: int | None, chunk: int = 1) -> list[int]:
+    """``count`` indices spread evenly over ``range(size)`` (all of them when ``count`` is None or larger),
+    in runs of ``chunk`` consecutive ones (cheap to read from scene logs)."""
     if count is None or count >= size:
         return list(range(size))
-    return np.linspace(0, size - 1, num=count).round().astype(np.int64).tolist()
+    chunk = max(1, min(int(chunk), count))
+    starts = np.linspace(0, size - chunk, num=max(1, count // chunk)).round().astype(np.int64)
+    idx = (starts[:, None] + np.arange(chunk)[None, :]).reshape(-1)
+    return sorted(set(idx.tolist()))[:count]
 
 
 def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:

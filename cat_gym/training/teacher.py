@@ -55,11 +55,11 @@ KIND = "teacher"
 SCHEDULE_PRESETS: dict[str, dict[str, Any]] = {
     # CaT / LAV: 80 epochs over the whole data set, batch 512, Adam 3e-4 halved every 30 epochs
     "paper": {"epochs": 80, "batch_size": 512, "lr": 3e-4, "lr_step_epochs": 30, "samples_per_epoch": None, "val_samples": None,
-              "workers": 4, "threads": 0},
+              "workers": 4, "threads": 0, "sample_chunk": 1},
     # 15 epochs of 16,000 random samples (240,000 in all) at batch 64: about 130 samples/s on 2 cores
     # (1 training thread, 1 rendering worker) is 31 minutes, plus about 1 minute of validation
     "cpu": {"epochs": 15, "batch_size": 64, "lr": 3e-4, "lr_step_epochs": 6, "samples_per_epoch": 16_000, "val_samples": 2_000,
-            "workers": 1, "threads": 1},
+            "workers": 1, "threads": 1, "sample_chunk": 8},
 }
 """Schedule per size preset (the model's widths are ``policies.teacher.TEACHER_PRESETS``)."""
 
@@ -94,6 +94,11 @@ class TeacherTrainConfig:
     """DataLoader worker processes rendering the BEV (None: the preset's; 0: render in this process)."""
     threads: int | None = None
     """Torch threads of the training process (None: the preset's; 0: torch's default)."""
+    sample_chunk: int | None = None
+    """Samples are drawn in random blocks of this many consecutive ticks, 32 blocks
+    interleaved (None: the preset's, cpu 8, paper 1). A fresh random tick costs a scene-log
+    read of its history (about 53 samples/s per rendering worker at the cpu preset); a block
+    reads on from the cached snapshots."""
     seed: int = 0
     log_every: int = 20
     """Optimiser steps between TensorBoard points."""
@@ -114,7 +119,7 @@ class TeacherTrainConfig:
             if values[key] == 0:
                 values[key] = None
         cfg = TeacherTrainConfig(**values)
-        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every"):
+        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every", "sample_chunk"):
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
@@ -131,7 +136,7 @@ class TeacherTrainConfig:
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the run in ``out`` (not ``epochs``: a finished run can be extended)."""
         keep = ("preset", "bev_channels", "val_fraction", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "samples_per_epoch", "val_samples",
-                "seed", "model_overrides")
+                "sample_chunk", "seed", "model_overrides")
         return {key: getattr(self, key) for key in keep}
 
 
@@ -197,7 +202,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
     if len(train_set) == 0 or len(val_full) == 0:
         raise ValueError(f"no usable sample: the training logs hold {len(train_set)} and the validation logs {len(val_full)} ticks "
                          "with a logged 2.5 s future")
-    val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples))
+    val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples, cfg.sample_chunk))
     data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
             "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
             "train_samples": len(train_set), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
@@ -223,7 +228,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         start_epoch, step, history, best = int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"]), ckpt.get("best")
     out.mkdir(parents=True, exist_ok=True)
 
-    sampler = EpochSampler(len(train_set), cfg.samples_per_epoch, cfg.seed)
+    sampler = EpochSampler(len(train_set), cfg.samples_per_epoch, cfg.seed, chunk=cfg.sample_chunk)
     train_loader = _loader(train_set, cfg.batch_size, cfg.workers, sampler)
     val_loader = _loader(val_set, cfg.batch_size, cfg.workers)
     writer = summary_writer(out / "tensorboard", purge_step=step if step else None)
