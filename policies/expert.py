@@ -31,7 +31,7 @@ import numpy as np
 
 from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import DT_S, LIGHT_RED, LIGHT_YELLOW, PEDESTRIAN_RADIUS_M
-from cat_gym.world.vehicles import WHY_EXIT_FULL, WHY_LIGHT, WHY_OBSTACLE, WHY_YIELD, conflict_zones
+from cat_gym.world.vehicles import WHY_OBSTACLE, conflict_zones
 from policies.controller import PID
 
 CRUISE_MPS = 8.0
@@ -60,8 +60,9 @@ GATE_MARGIN_S = 1.0
 long before a crossing vehicle gets there (the margin of the background traffic)."""
 
 _WAITING = np.zeros(8, dtype=np.bool_)
-_WAITING[[WHY_LIGHT, WHY_YIELD, WHY_EXIT_FULL, WHY_OBSTACLE]] = True
-"""Why-codes of background vehicles that, stopped, wait at their line (they yield)."""
+_WAITING[WHY_OBSTACLE] = True
+"""Why-codes of background vehicles on a connector that, stopped, wait for the ego: the
+junction check does not wait for them in turn (the hazard rollout still sees them)."""
 
 # reasons to brake (self.info["hazard"])
 NONE, VEHICLE, PEDESTRIAN, LIGHT, JUNCTION = 0, 1, 2, 3, 4
@@ -215,6 +216,8 @@ def _junction_gate(route_lanes, index, speed, ego_len, plan_mps, lane_junction, 
                 to_zone = fc - (v_s[i] + 0.5 * v_len[i])
                 if v_s[i] - 0.5 * v_len[i] >= tc:
                     continue  # past the zone
+                if v_speed[i] < 0.5 and why_waiting[v_why[i]]:
+                    continue  # it stands, waiting for an ego (this one) or a pedestrian: the rollout sees it
             elif v_next[i] == c:
                 to_line = lane_len[li] - v_s[i] - 0.5 * v_len[i]
                 if to_line > 40.0:
@@ -328,7 +331,8 @@ class Expert:
                     target = min(target, math.sqrt(2.0 * 2.0 * gap))
                     if target < 0.5:
                         target, hazard = 0.0, max(hazard, JUNCTION)
-        self._gate_wait_s = self._gate_wait_s + DT_S if hazard == JUNCTION else 0.0
+        # (red phases in between count: it may wait through several cycles)
+        self._gate_wait_s = self._gate_wait_s + DT_S if hazard in (JUNCTION, LIGHT) and speed < 0.5 else 0.0
         # vehicles and pedestrians
         in_junction = junction_m < 15.0
         creeping = self._creep_s > 0.0
@@ -369,6 +373,6 @@ class Expert:
                 accel = -1.0
         if accel < 0.0:
             steer_left *= 0.5 if speed > 1.0 else 1.0
-        self.info = {"target_speed": target, "hazard": HAZARD_NAMES[hazard], "hazard_actor": int(who)}
+        self.info = {"target_speed": target, "hazard": HAZARD_NAMES[hazard], "hazard_actor": int(gate_who if hazard == JUNCTION else who)}
         return np.array([-steer_left, accel], dtype=np.float32)
 

@@ -247,9 +247,10 @@ def _view_geometry(camera: Camera, texels_per_meter: float, levels: int) -> _Vie
             r1 += 1
         bands.append([r, r1 + 1, int(level[r])])
         r = r1 + 1
-    # thin bands cost a warp call each: merge one thinner than H / 16 rows into the band
-    # below it (finer level: a little aliasing rather than blur)
-    min_rows = max(3, h // 16)
+    # thin bands cost a warp call each (about 9 us even when small): merge one thinner than
+    # H / 16 rows, and than MIN_BAND_ROWS, into the band below it (finer level: a little
+    # aliasing rather than blur). Small images thus warp 3 bands instead of 5.
+    min_rows = max(3, h // 16, MIN_BAND_ROWS)
     i = 0
     while i < len(bands) - 1:
         if bands[i][1] - bands[i][0] < min_rows:
@@ -429,6 +430,8 @@ def _part_colour(mode, colour, lights_on):
 # per-frame box record (ego frame): x, y, z0, z1, cos, sin, half length, half width,
 # r, g, b, emissive, bit mask of the cameras that may see it
 _BOX_WIDTH = 13
+MIN_BAND_ROWS = 12
+"""Ground bands (one texture level each) are at least this many rows high (but the last)."""
 MIN_PIXELS = 0.6
 """Boxes whose bounding sphere would span fewer pixels than this are not drawn."""
 LOD_PIXELS = 12.0
@@ -511,7 +514,7 @@ def _vehicle_parts(out, n, views, ex, ey, ec, es, x, y, yaw, length, width, kind
         return n
     c, s = math.cos(yaw), math.sin(yaw)
     dist = math.sqrt(bx * bx + by * by)
-    if length * views[0, 6] < LOD_PIXELS * dist:
+    if length * views[0, 6] < views[0, 8] * dist:  # shorter than LOD_PIXELS on screen
         # far away: one box in the body colour, as tall as the vehicle
         top = 0.0
         for p in range(parts.shape[1]):
@@ -894,7 +897,8 @@ class CameraRenderer:
             forward = c.rotation[2]
             heading = forward[:2] / max(np.linalg.norm(forward[:2]), 1e-9)
             tan_h = (0.5 * c.width + 1.0) / c.intrinsics[0, 0] + abs(forward[2])
-            views.append((c.position[0], c.position[1], heading[0], heading[1], tan_h, math.sqrt(1.0 + tan_h * tan_h), c.intrinsics[0, 0], c.position[2]))
+            views.append((c.position[0], c.position[1], heading[0], heading[1], tan_h, math.sqrt(1.0 + tan_h * tan_h), c.intrinsics[0, 0], c.position[2],
+                          LOD_PIXELS))
         self._views = np.array(views, np.float64)
         self._translations = [np.ascontiguousarray(c.translation) for c in self.cameras]
         self._boxes = np.zeros((64, _BOX_WIDTH))
