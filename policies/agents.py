@@ -30,9 +30,11 @@ class Agent(Protocol):
 AGENTS: dict[str, str] = {
     "expert": "policies.expert:Expert",
     "route_follower": "policies.route_follower:RouteFollower",
+    "corner_cutter": "policies.route_follower:corner_cutter",
     "teacher": "policies.teacher_agent:TeacherAgent",
 }
-"""Agents by name; ``route_follower`` is the naive constant-speed lane follower, ``teacher``
+"""Agents by name; ``route_follower`` is the naive constant-speed lane follower,
+``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``teacher``
 the trained privileged teacher (``checkpoint``: its ``best.pt``; default the shipped one)."""
 
 

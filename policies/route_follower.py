@@ -44,3 +44,11 @@ class RouteFollower:
         steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
         accel = float(np.clip(self.speed_gain * (self.target_speed_mps - speed), -1.0, 1.0))
         return np.array([steer, accel], dtype=np.float32)
+
+
+def corner_cutter() -> RouteFollower:
+    """A sloppier naive driver: aims 14 m ahead at 9 m/s, so it cuts the corners of turns
+    (onto other lanes, kerbs and sidewalks) as well as ignoring traffic and lights."""
+    agent = RouteFollower(target_speed_mps=9.0, lookahead_m=14.0)
+    agent.name = "corner_cutter"
+    return agent

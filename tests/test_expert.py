@@ -184,3 +184,15 @@ def test_naive_follower_runs_red_lights_and_collides_where_the_expert_does_not()
         kinds |= {i["kind"] for i in info["infractions"]}
     assert {"red_light", "vehicle"} <= kinds
     assert math.isfinite(info["route_completion"])
+
+
+def test_corner_cutter_leaves_its_lanes_where_the_route_follower_does_not():
+    env = CatUrbanEnv(town="Town02", traffic="empty", num_pedestrians=0)
+    kinds = {}
+    for name in ("route_follower", "corner_cutter"):
+        agent = load_agent(name)
+        env.reset(seed=0, options={"route": 0})
+        info = drive(env, agent, max_ticks=3000)
+        kinds[name] = {i["kind"] for i in info["infractions"]}
+        assert info["route_completion"] > 99.0
+    assert "outside_lane" in kinds["corner_cutter"] and "outside_lane" not in kinds["route_follower"]
