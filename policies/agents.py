@@ -31,10 +31,12 @@ AGENTS: dict[str, str] = {
     "expert": "policies.expert:Expert",
     "route_follower": "policies.route_follower:RouteFollower",
     "corner_cutter": "policies.route_follower:corner_cutter",
+    "lane_keeper": "policies.route_follower:LaneKeeper",
     "teacher": "policies.teacher_agent:TeacherAgent",
 }
 """Agents by name; ``route_follower`` is the naive constant-speed lane follower,
-``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``teacher``
+``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``lane_keeper`` one
+that follows its lane instead of the route (and so deviates from it), ``teacher``
 the trained privileged teacher (``checkpoint``: its ``best.pt``; default the shipped one)."""
 
 

@@ -52,3 +52,52 @@ def corner_cutter() -> RouteFollower:
     agent = RouteFollower(target_speed_mps=9.0, lookahead_m=14.0)
     agent.name = "corner_cutter"
     return agent
+
+
+class LaneKeeper:
+    """A naive driver that keeps to its lane and ignores the route: pure pursuit along the
+    lane it starts on and, at each lane's end, the lane's first successor, at constant
+    speed. It leaves the route at the first turn the route takes otherwise (route
+    deviation), besides ignoring traffic and lights."""
+
+    name = "lane_keeper"
+    observation = "none"
+
+    def __init__(self, target_speed_mps: float = 6.0, lookahead_m: float = 5.0, speed_gain: float = 0.5):
+        self.target_speed_mps = target_speed_mps
+        self.lookahead_m = lookahead_m
+        self.speed_gain = speed_gain
+        self._lane = -1
+
+    def reset(self, env=None) -> None:
+        self._lane = -1 if env is None else int(env.unwrapped.world.ego_match.lane)
+
+    def act(self, env, obs=None) -> np.ndarray:
+        world = env.unwrapped.world
+        town = world.town
+        x, y, yaw, speed, _, length, _ = world.ego
+        if self._lane < 0:
+            self._lane = int(world.ego_match.lane)
+        if self._lane < 0:
+            return np.array([0.0, -1.0], dtype=np.float32)  # off every lane: stop
+        lane = self._lane
+        pts = town.lane_polyline(lane)
+        k = int(np.argmin(np.hypot(pts[:, 0] - x, pts[:, 1] - y)))
+        if k >= len(pts) - 2 and town.lane_successors[lane, 0] >= 0:
+            self._lane = lane = int(town.lane_successors[lane, 0])
+            pts, k = town.lane_polyline(lane), 0
+        # the point lookahead metres on along this lane and its first successor
+        ahead = (self.lookahead_m + 0.3 * speed) / float(town.lane_step_m[lane])
+        target_index = k + int(round(ahead))
+        nxt = int(town.lane_successors[lane, 0])
+        if target_index >= len(pts) and nxt >= 0:
+            more = town.lane_polyline(nxt)
+            target = more[min(target_index - len(pts), len(more) - 1)]
+        else:
+            target = pts[min(target_index, len(pts) - 1)]
+        local = world_to_ego(target, x, y, yaw)
+        distance = max(float(np.hypot(*local)), 1e-3)
+        steer_rad = np.arctan(length * 2.0 * local[1] / distance**2)
+        steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
+        accel = float(np.clip(self.speed_gain * (self.target_speed_mps - speed), -1.0, 1.0))
+        return np.array([steer, accel], dtype=np.float32)

@@ -196,3 +196,13 @@ def test_corner_cutter_leaves_its_lanes_where_the_route_follower_does_not():
         kinds[name] = {i["kind"] for i in info["infractions"]}
         assert info["route_completion"] > 99.0
     assert "outside_lane" in kinds["corner_cutter"] and "outside_lane" not in kinds["route_follower"]
+
+
+def test_lane_keeper_deviates_from_a_route_that_turns_off_its_lane():
+    env = CatUrbanEnv(town="Town02", traffic="empty", num_pedestrians=0)
+    agent = load_agent("lane_keeper")
+    env.reset(seed=0, options={"route": 1})
+    agent.reset(env)
+    info = drive(env, agent, max_ticks=3000)
+    assert info["score"]["status"] == "route_deviation"
+    assert any(i["kind"] == "route_deviation" for i in info["infractions"])

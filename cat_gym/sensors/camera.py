@@ -1000,11 +1000,20 @@ class CameraRenderer:
 
     def _render_camera(self, ci: int, frame: tuple) -> np.ndarray:
         count, ego_to_tex, sun_ego, headlights, tick = frame
-        cam, geo, view = self.cameras[ci], self._geometry[ci], self._looks[self.weather][ci]
-        look = self.look
+        cam, look = self.cameras[ci], self.look
         w, h = self.size
-        work, zbuf = self._work[ci], self._zbuf[ci]
-        flat = work.reshape(-1)
+        self._render_ground(ci, ego_to_tex)
+        k = cam.intrinsics
+        _draw_boxes(self._work[ci].reshape(-1), self._zbuf[ci], w, h, self._boxes, count, 1 << ci, self._rotations[ci], self._translations[ci], k[0, 0],
+                    k[1, 1], k[0, 2], k[1, 2], NEAR_M, sun_ego, look.sun_rgb, look.ambient_rgb, headlights, self._haze_lut, 1.0 / HAZE_LUT_STEP_M, _FACES,
+                    _FACE_NORMALS)
+        return self._finish_camera(ci, tick)
+
+    def _render_ground(self, ci: int, ego_to_tex: np.ndarray) -> None:
+        """Sky, and the town texture warped onto the ground rows, lit by the weather."""
+        geo, view = self._geometry[ci], self._looks[self.weather][ci]
+        w, h = self.size
+        work = self._work[ci]
         matrices = np.matmul(np.matmul(geo.band_to_level, ego_to_tex @ geo.pixel_to_ground), geo.band_shift)
         for (r0, r1, level), matrix in zip(geo.bands, matrices):
             # bilinear where the texture is magnified (near), nearest in the prefiltered far levels
@@ -1016,9 +1025,12 @@ class CameraRenderer:
         ground = work[g0:]
         cv2.multiply(ground, view.gain, dst=ground, scale=1.0 / 128.0)
         cv2.add(ground, view.add, dst=ground)
-        k = cam.intrinsics
-        _draw_boxes(flat, zbuf, w, h, self._boxes, count, 1 << ci, self._rotations[ci], self._translations[ci], k[0, 0], k[1, 1], k[0, 2], k[1, 2], NEAR_M,
-                    sun_ego, look.sun_rgb, look.ambient_rgb, headlights, self._haze_lut, 1.0 / HAZE_LUT_STEP_M, _FACES, _FACE_NORMALS)
+
+    def _finish_camera(self, ci: int, tick: int) -> np.ndarray:
+        """Rain into camera ``ci``'s image, then channels first into a new array."""
+        view = self._looks[self.weather][ci]
+        w, h = self.size
+        flat = self._work[ci].reshape(-1)
         image = np.empty((3, h, w), np.uint8)
         i = tick % len(view.rain_pixels) if view.rain_pixels else -1
         _finish(flat, image.reshape(-1), w * h, view.rain_pixels[i] if i >= 0 else _NO_PIXELS, view.rain_alpha[i] if i >= 0 else _NO_ALPHA, _RAIN_RGB)
