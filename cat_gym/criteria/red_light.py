@@ -71,7 +71,8 @@ class RunningRedLightTest:
             One ``red_light`` record per stop line run, at the crossing point, with
             ``actor_id`` the stop line index.
         """
-        light_state = np.asarray(light_state).reshape(-1)
+        if not (isinstance(light_state, np.ndarray) and light_state.dtype == np.uint8 and light_state.ndim == 1):
+            light_state = np.ascontiguousarray(np.asarray(light_state).reshape(-1), dtype=np.uint8)
         if light_state.shape[0] != self.light_yaw.shape[0]:
             raise ValueError(f"light_state has {light_state.shape[0]} entries, expected {self.light_yaw.shape[0]}")
         if light_state.shape[0] == 0:
@@ -79,7 +80,9 @@ class RunningRedLightTest:
         prev = np.asarray(ego_front_prev, dtype=np.float64).reshape(2)
         now = np.asarray(ego_front_now, dtype=np.float64).reshape(2)
         hits, fractions = _red_crossings(prev, now, math.cos(ego_yaw), math.sin(ego_yaw), self.light_p0, self.light_p1, self._normal,
-                                         self._direction, self._midpoint, self._half_length, np.ascontiguousarray(light_state, dtype=np.uint8))
+                                         self._direction, self._midpoint, self._half_length, light_state)
+        if len(hits) == 0:
+            return []
         records: list[Infraction] = []
         for i, fraction in zip(hits, fractions):
             point = prev + fraction * (now - prev)

@@ -16,10 +16,11 @@ from cat_gym.criteria.route_deviation import InRouteTest
 from cat_gym.criteria.scoring import route_score_record
 from cat_gym.criteria.timeout import RouteTimeoutTest
 from cat_gym.world.geometry import box_corners, wrap_angle
-from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
-from cat_gym.world.queries import any_within, within
+from cat_gym.world.queries import boxes_hit
 from cat_gym.world.routes import RouteTracker
 from cat_gym.world.state import PEDESTRIAN_RADIUS_M, TownMap
+
+_NO_CORNERS = np.zeros((0, 4, 2))
 
 OUTSIDE_LANE_MARGIN_M = 1.3
 """Allowed distance beyond the lane half-width before the ego is outside (CARLA's)."""
@@ -51,11 +52,10 @@ class RouteScorer:
         self.driven_m = 0.0
         self.outside_now = False
         self.red_light_this_tick = False
-        self.ego_radius = 0.5 * float(np.hypot(EGO_LENGTH_M, EGO_WIDTH_M))
-        self._ped_extra = np.zeros(0)
-        sb = town.static_boxes
-        self.static_radius = 0.5 * np.hypot(sb[:, 3], sb[:, 4]) if len(sb) else np.zeros(0)
-        self.static_xy = np.ascontiguousarray(sb[:, :2]) if len(sb) else np.zeros((0, 2))
+        self._ped_half = np.zeros(0)
+        sb = town.static_boxes.reshape(-1, 5)
+        self.static_x, self.static_y, self.static_yaw = (np.ascontiguousarray(sb[:, k]) for k in range(3))
+        self.static_hl, self.static_hw = np.ascontiguousarray(0.5 * sb[:, 3]), np.ascontiguousarray(0.5 * sb[:, 4])
 
     def update(self, world, tracker: RouteTracker, prev_front: np.ndarray, prev_xy: np.ndarray,
                other_vehicles: tuple[np.ndarray, np.ndarray] | None = None) -> list[Infraction]:
@@ -71,29 +71,30 @@ class RouteScorer:
         xy = ego[:2].copy()
         x, y = float(xy[0]), float(xy[1])
         new: list[Infraction] = []
-        # collisions: only boxes whose bounding circles meet the ego's reach the exact test
+        # collisions: one compiled pass finds the boxes that overlap the ego's; only those
+        # (rarely any) go to the collision test, which keeps the records and their rules
         tr, pd = world.traffic, world.pedestrians
-        d = 2 * PEDESTRIAN_RADIUS_M
-        if len(self._ped_extra) != pd.count:
-            self._ped_extra = np.full(pd.count, d)
-        near_o = None
+        if len(self._ped_half) != pd.count:
+            self._ped_half = np.full(pd.count, PEDESTRIAN_RADIUS_M)
+        ehl, ehw = 0.5 * float(ego[5]), 0.5 * float(ego[6])
+        eyaw = float(ego[2])
+        hit_v = boxes_hit(x, y, eyaw, ehl, ehw, tr.x, tr.y, tr.yaw, 0.5 * tr.length, 0.5 * tr.width)
+        hit_p = boxes_hit(x, y, eyaw, ehl, ehw, pd.xy[:, 0], pd.xy[:, 1], pd.yaw, self._ped_half, self._ped_half)
+        hit_s = boxes_hit(x, y, eyaw, ehl, ehw, self.static_x, self.static_y, self.static_yaw, self.static_hl, self.static_hw)
+        v_ids = tr.id[hit_v]
+        vc = box_corners(tr.x[hit_v], tr.y[hit_v], tr.yaw[hit_v], tr.length[hit_v], tr.width[hit_v]).reshape(-1, 4, 2) if len(hit_v) else _NO_CORNERS
         if other_vehicles is not None and len(other_vehicles[0]):
             o_ids, o_boxes = other_vehicles
-            near_o = within(x, y, self.ego_radius, np.ascontiguousarray(o_boxes[:, :2]), 0.5 * np.hypot(o_boxes[:, 3], o_boxes[:, 4]))
-            near_o = near_o if len(near_o) else None
-        if near_o is not None or any_within(x, y, self.ego_radius, tr.xy, tr.half_diagonal, pd.xy, self._ped_extra, self.static_xy, self.static_radius):
-            near_v = within(x, y, self.ego_radius, tr.xy, tr.half_diagonal)
-            near_p = within(x, y, self.ego_radius, pd.xy, self._ped_extra)
-            near_s = within(x, y, self.ego_radius, self.static_xy, self.static_radius)
-            v_ids = tr.id[near_v]
-            vc = box_corners(tr.x[near_v], tr.y[near_v], tr.yaw[near_v], tr.length[near_v], tr.width[near_v])
-            if near_o is not None:
-                ob = o_boxes[near_o]
-                v_ids = np.concatenate([v_ids, o_ids[near_o].astype(v_ids.dtype)])
-                vc = np.concatenate([vc.reshape(-1, 4, 2), box_corners(ob[:, 0], ob[:, 1], ob[:, 2], ob[:, 3], ob[:, 4])])
-            pc = box_corners(pd.xy[near_p, 0], pd.xy[near_p, 1], pd.yaw[near_p], d, d)
-            sc = world.static_corners[near_s]
-            new += self.collision.update(t, world.ego_corners(), xy, v_ids, vc, pd.id[near_p], pc, near_s, sc)
+            hit_o = boxes_hit(x, y, eyaw, ehl, ehw, o_boxes[:, 0].copy(), o_boxes[:, 1].copy(), o_boxes[:, 2].copy(), 0.5 * o_boxes[:, 3],
+                              0.5 * o_boxes[:, 4])
+            if len(hit_o):
+                ob = o_boxes[hit_o]
+                v_ids = np.concatenate([v_ids, o_ids[hit_o].astype(v_ids.dtype)])
+                vc = np.concatenate([vc, box_corners(ob[:, 0], ob[:, 1], ob[:, 2], ob[:, 3], ob[:, 4]).reshape(-1, 4, 2)])
+        if len(v_ids) or len(hit_p) or len(hit_s):
+            d = 2 * PEDESTRIAN_RADIUS_M
+            pc = box_corners(pd.xy[hit_p, 0], pd.xy[hit_p, 1], pd.yaw[hit_p], d, d)
+            new += self.collision.update(t, world.ego_corners(), xy, v_ids, vc, pd.id[hit_p], pc, hit_s, world.static_corners[hit_s])
         else:
             self.collision.collided_this_tick = False
         red = self.red_light.update(t, prev_front, world.ego_front(), ego[2], world.lights.state)

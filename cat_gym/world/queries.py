@@ -6,6 +6,8 @@ operation, however many actors the town holds.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -102,3 +104,22 @@ def rects_overlap(ax, ay, ac, a_s, ahl, ahw, bx, by, bc, bs, bhl, bhw):
         and abs(dx * bc + dy * bs) <= bhl + ahl * rc + ahw * rs
         and abs(-dx * bs + dy * bc) <= bhw + ahl * rs + ahw * rc
     )
+
+
+@numba.njit(cache=True)
+def boxes_hit(ax, ay, ayaw, ahl, ahw, x, y, yaw, hl, hw):
+    """Indices of the boxes (centres ``x, y``, headings ``yaw``, half extents ``hl, hw``,
+    all (N,)) that overlap box ``a`` (touching counts, as in ``rects_overlap``)."""
+    ac, a_s = math.cos(ayaw), math.sin(ayaw)
+    out = np.empty(x.shape[0], np.int64)
+    k = 0
+    reach_a = ahl + ahw
+    for i in range(x.shape[0]):
+        dx, dy = x[i] - ax, y[i] - ay
+        r = reach_a + hl[i] + hw[i]
+        if dx * dx + dy * dy > r * r:
+            continue
+        if rects_overlap(ax, ay, ac, a_s, ahl, ahw, x[i], y[i], math.cos(yaw[i]), math.sin(yaw[i]), hl[i], hw[i]):
+            out[k] = i
+            k += 1
+    return out[:k]
