@@ -37,6 +37,9 @@ LANE_SAMPLE_STEP_M = 0.5
 SIDEWALK_WIDTH_M = 3.0
 CROSSWALK_DEPTH_M = 3.0
 PARKING_STRIP_M = 2.5
+PARKED_CAR_WIDTH_M = 1.9
+PARKED_CAR_KERB_M = 0.1
+"""Parked cars stand this far from the kerb (the outer edge of the parking strip)."""
 STATIC_LANE_CLEARANCE_M = 0.3
 """Static objects keep at least this far outside the edge of every lane."""
 
@@ -429,8 +432,10 @@ def build_town(spec: TownSpec) -> TownMap:
                 s = s0
                 while s < s1 - 5.0:
                     if rng.random() < 0.45:
-                        c = nodes[road.a] + u * (s + 2.3) + side * left * (hw - PARKING_STRIP_M / 2)
-                        statics.append((c[0], c[1], yaw, 4.5, 1.9, STATIC_PARKED_CAR))
+                        # against the kerb: 0.5 m clear of the lane's edge (centred in the
+                        # strip it stood 0.15 m off it, and a car drifting 0.7 m in its lane hit it)
+                        c = nodes[road.a] + u * (s + 2.3) + side * left * (hw - PARKED_CAR_KERB_M - 0.5 * PARKED_CAR_WIDTH_M)
+                        statics.append((c[0], c[1], yaw, 4.5, PARKED_CAR_WIDTH_M, STATIC_PARKED_CAR))
                     s += 7.0
 
     # -- spawn points on road lanes -------------------------------------------------------------------------
