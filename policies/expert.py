@@ -31,7 +31,7 @@ import numpy as np
 
 from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import DT_S, LIGHT_RED, LIGHT_YELLOW, PEDESTRIAN_RADIUS_M
-from cat_gym.world.vehicles import WHY_OBSTACLE, conflict_zones
+from cat_gym.world.vehicles import WHY_OBSTACLE, conflict_zones, travel_time
 from policies.controller import PID
 
 CRUISE_MPS = 8.0
@@ -170,18 +170,6 @@ def _first_conflict(points, yaw, index, lateral_x, lateral_y, plan_speed, steps,
 
 
 @numba.njit(cache=True, nogil=True)
-def _travel_s(d, v, a, vmax):
-    """Seconds to cover ``d`` m from speed ``v`` accelerating at ``a`` up to ``vmax``."""
-    if d <= 0.0:
-        return 0.0
-    v = min(v, vmax)
-    d_acc = (vmax * vmax - v * v) / (2.0 * a)
-    if d <= d_acc:
-        return (math.sqrt(v * v + 2.0 * a * d) - v) / a
-    return (vmax - v) / a + (d - d_acc) / vmax
-
-
-@numba.njit(cache=True, nogil=True)
 def _junction_gate(route_lanes, index, speed, ego_len, plan_mps, lane_junction, lane_len, lane_vmax, lane_light, conflicts,
                    zones, light_state, v_lane, v_s, v_speed, v_len, v_next, v_why, why_waiting, lookahead):
     """Whether the expert must wait before the junction connector its route takes next.
@@ -208,8 +196,8 @@ def _junction_gate(route_lanes, index, speed, ego_len, plan_mps, lane_junction, 
         if c < 0:
             break
         fa, ta, fc, tc = zones[a, m, 0], zones[a, m, 1], zones[a, m, 2], zones[a, m, 3]
-        t_enter = _travel_s(front_in + fa, speed, GATE_ACCEL_MPS2, plan_mps)
-        t_clear = _travel_s(front_in + ta + ego_len, speed, GATE_ACCEL_MPS2, plan_mps) + GATE_MARGIN_S
+        t_enter = travel_time(front_in + fa, speed, GATE_ACCEL_MPS2, plan_mps)
+        t_clear = travel_time(front_in + ta + ego_len, speed, GATE_ACCEL_MPS2, plan_mps) + GATE_MARGIN_S
         for i in range(v_lane.shape[0]):
             li = v_lane[i]
             if li == c:
@@ -228,11 +216,11 @@ def _junction_gate(route_lanes, index, speed, ego_len, plan_mps, lane_junction, 
             else:
                 continue
             v = v_speed[i]
-            t_foe = 0.0 if to_zone <= 0.0 else _travel_s(to_zone, v, 1.5, max(lane_vmax[c], 1.0))
+            t_foe = 0.0 if to_zone <= 0.0 else travel_time(to_zone, v, 1.5, max(lane_vmax[c], 1.0))
             if t_foe >= t_clear:
                 continue
             # it is there before the ego has left: fine only if it has left before the ego gets there
-            t_gone = _travel_s(to_zone + (tc - fc) + v_len[i], v, 1.5, max(lane_vmax[c], 1.0)) + GATE_MARGIN_S
+            t_gone = travel_time(to_zone + (tc - fc) + v_len[i], v, 1.5, max(lane_vmax[c], 1.0)) + GATE_MARGIN_S
             if t_gone > t_enter:
                 return d_in, i
     return d_in, -1

@@ -434,7 +434,7 @@ def _lane_change_kernel(lane, s, speed, length, lateral, kind, next_lane, wait_s
 
 
 @numba.njit(cache=True)
-def _travel_time(d, v, a, vmax):
+def travel_time(d, v, a, vmax):
     """Time (s) to cover ``d`` m from speed ``v`` accelerating at ``a`` up to ``vmax`` (0 if d <= 0)."""
     if d <= 0.0:
         return 0.0
@@ -447,15 +447,17 @@ def _travel_time(d, v, a, vmax):
     return t_acc + (d - d_acc) / vmax
 
 
+PATH_BUFFER = 1024
+"""Room for the centre-line points of the way ahead that ``_path_points`` lists."""
+
+
 @numba.njit(cache=True)
-def _along_path(lane, s, next_lane, ox, oy, half_band, reach, lane_len, lane_start, lane_num_points, lane_step, points,
-                successors, num_succ):
-    """How far ahead (m, along the lanes) a vehicle at ``s`` on ``lane`` reaches the point
-    ``(ox, oy)``, if that lies within ``half_band`` of the centre line of the lanes it
-    will follow (``lane``, ``next_lane``, and on through lanes with one successor) in the
-    next ``reach`` m; inf if not."""
-    best, best_d = np.inf, np.inf
-    r2 = half_band * half_band
+def _path_points(lane, s, next_lane, reach, lane_len, lane_start, lane_num_points, lane_step, successors, num_succ, out_idx, out_d):
+    """The centre-line points of the lanes a vehicle at ``s`` on ``lane`` will follow
+    (``lane``, ``next_lane``, and on through lanes with one successor) in the next
+    ``reach`` m, in order: their indices into the town's lane points in ``out_idx`` and
+    their distances ahead along the lanes in ``out_d``; returns how many."""
+    n = 0
     ahead = 0.0  # distance from the vehicle to the start of the lane being scanned
     for depth in range(3):
         step = lane_step[lane]
@@ -463,15 +465,11 @@ def _along_path(lane, s, next_lane, ox, oy, half_band, reach, lane_len, lane_sta
         p0 = lane_start[lane]
         for q in range(first, lane_num_points[lane]):
             d = ahead + q * step - (s if depth == 0 else 0.0)
-            if d > reach:
-                return best_d
-            dx = points[p0 + q, 0] - ox
-            dy = points[p0 + q, 1] - oy
-            e2 = dx * dx + dy * dy
-            if e2 < r2 and e2 < best:
-                best, best_d = e2, d
-            elif best_d < np.inf:
-                return best_d  # past the point of the path nearest to it
+            if d > reach or n == out_idx.shape[0]:
+                return n
+            out_idx[n] = p0 + q
+            out_d[n] = d
+            n += 1
         ahead += lane_len[lane] - (s if depth == 0 else 0.0)
         if depth == 0:
             lane = next_lane
@@ -481,43 +479,42 @@ def _along_path(lane, s, next_lane, ox, oy, half_band, reach, lane_len, lane_sta
             break
         if lane < 0:
             break
+    return n
+
+
+@numba.njit(cache=True)
+def _along_path(path_idx, path_d, n, ox, oy, half_band, points):
+    """How far ahead (m, along the lanes) a vehicle reaches the point ``(ox, oy)``, if
+    that lies within ``half_band`` of the centre line of its way ahead (the ``n`` points
+    of ``_path_points``); inf if not."""
+    best, best_d = np.inf, np.inf
+    r2 = half_band * half_band
+    for j in range(n):
+        dx = points[path_idx[j], 0] - ox
+        dy = points[path_idx[j], 1] - oy
+        e2 = dx * dx + dy * dy
+        if e2 < r2 and e2 < best:
+            best, best_d = e2, path_d[j]
+        elif best_d < np.inf:
+            return best_d  # past the point of the path nearest to it
     return best_d
 
 
 @numba.njit(cache=True)
-def _path_box_hit(lane, s, next_lane, half_len, half_wid, bx, by, byaw, bhl, bhw, reach, lane_len, lane_start,
-                  lane_num_points, lane_step, points, point_yaw, successors, num_succ):
-    """How far (m, along the lanes) a vehicle at ``s`` on ``lane`` can move its centre
-    along the lanes it will follow (``lane``, ``next_lane``, and on through lanes with one
-    successor) before its box (half extents ``half_len, half_wid``) touches the box
-    ``(bx, by, byaw, bhl, bhw)``, looking ``reach`` m ahead; 0 if they touch already,
-    inf if not within ``reach``. Exact boxes, so that a vehicle does not stop for an ego
+def _path_box_hit(path_idx, path_d, n, half_len, half_wid, bx, by, byaw, bhl, bhw, points, point_yaw):
+    """How far (m, along the lanes) a vehicle can move its centre along its way ahead
+    (the ``n`` points of ``_path_points``) before its box (half extents ``half_len,
+    half_wid``) touches the box ``(bx, by, byaw, bhl, bhw)``; 0 if they touch already,
+    inf if not on that way. Exact boxes, so that a vehicle does not stop for an ego
     beside its path (an ego waiting for it would wait for ever)."""
     bc, bs = math.cos(byaw), math.sin(byaw)
     prev = 0.0
-    ahead = 0.0
-    for depth in range(3):
-        step = lane_step[lane]
-        first = int(s / step) + 1 if depth == 0 else 0
-        p0 = lane_start[lane]
-        for q in range(first, lane_num_points[lane]):
-            d = ahead + q * step - (s if depth == 0 else 0.0)
-            if d > reach:
-                return np.inf
-            h = point_yaw[p0 + q]
-            if rects_overlap(points[p0 + q, 0], points[p0 + q, 1], math.cos(h), math.sin(h), half_len, half_wid,
-                             bx, by, bc, bs, bhl, bhw):
-                return prev
-            prev = d
-        ahead += lane_len[lane] - (s if depth == 0 else 0.0)
-        if depth == 0:
-            lane = next_lane
-        elif num_succ[lane] == 1:
-            lane = successors[lane, 0]
-        else:
-            break
-        if lane < 0:
-            break
+    for j in range(n):
+        k = path_idx[j]
+        h = point_yaw[k]
+        if rects_overlap(points[k, 0], points[k, 1], math.cos(h), math.sin(h), half_len, half_wid, bx, by, bc, bs, bhl, bhw):
+            return prev
+        prev = path_d[j]
     return np.inf
 
 
@@ -532,7 +529,7 @@ def _passes_before_red(to_line, v, a, vmax, state, in_state_s):
         left = YELLOW_S - in_state_s
     else:
         return False
-    return _travel_time(to_line + 0.5, v, 0.5 * a, vmax) + LINE_MARGIN_S <= left
+    return travel_time(to_line + 0.5, v, 0.5 * a, vmax) + LINE_MARGIN_S <= left
 
 
 @numba.njit(cache=True)
@@ -636,7 +633,7 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_c
                                 stop = WHY_FREE
                                 break
             if stop == WHY_FREE and to_line < max(YIELD_ZONE_M, 2.0 + v * v / (2.0 * b_comf)):
-                eta = _travel_time(max(to_line, 0.0), v, a_max, max(cruise[i] * lane_vmax[li], 0.5))
+                eta = travel_time(max(to_line, 0.0), v, a_max, max(cruise[i] * lane_vmax[li], 0.5))
                 wait_s[i] += dt
                 comp[m] = i
                 etas[m] = eta
@@ -668,7 +665,7 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_c
             f = first_on[c]
             if f < 0 and state[c] != 3:
                 continue
-            t_clear = _travel_time(to_line + 0.5 + zones[a, k, 1] + length[i], v, a_max, vmax_i) + GAP_MARGIN_S
+            t_clear = travel_time(to_line + 0.5 + zones[a, k, 1] + length[i], v, a_max, vmax_i) + GAP_MARGIN_S
             t_foe = arrive[c] + zones[a, k, 2] / lane_vmax[c] if state[c] == 3 else np.inf
             while f >= 0 and t_foe > t_clear:
                 if f < n:
@@ -679,7 +676,7 @@ def _stop_points(lane, s, speed, cruise, length, next_lane, wait_s, rnd, light_c
                 if fs - 0.5 * fl >= zones[a, k, 3]:
                     break  # past the zone, and so are the ones ahead of it
                 if f < n or wait_s[i] < YIELD_GIVE_UP_S:
-                    t_foe = min(t_foe, _travel_time(zones[a, k, 2] - fs - 0.5 * fl, fv, a_max, lane_vmax[c]))
+                    t_foe = min(t_foe, travel_time(zones[a, k, 2] - fs - 0.5 * fl, fv, a_max, lane_vmax[c]))
                 f = nxt_same[f]
             if t_foe <= t_clear:
                 go = 0  # its zone is not clear in time
@@ -754,6 +751,8 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                            lane_len, lane_light, is_conn, conflicts, zones, turn_delay, lane_vmax, successors, num_succ,
                            light_state, ego, ego_s, idm, dt)
     gaps = np.empty(n)
+    path_idx = np.empty(PATH_BUFFER, np.int64)  # the way ahead of the vehicle at hand (_path_points)
+    path_d = np.empty(PATH_BUFFER)
     for i in range(n):
         li = lane[i]
         rem = lane_len[li] - s[i]
@@ -810,6 +809,7 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
         # obstacles on the way ahead: the egos (exact boxes along the lanes it will follow)
         # and the pedestrians on the road (a band along them)
         reach = 8.0 + 2.0 * speed[i]
+        n_path = -1  # the way ahead, listed when the first obstacle is near enough
         for k in range(num_egos + obstacles.shape[0]):
             if k < num_egos:
                 ox, oy = ego[k, 0], ego[k, 1]
@@ -819,18 +819,17 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             dy = oy - xy[i, 1]
             if dx * dx + dy * dy >= (reach + 6.0) * (reach + 6.0):
                 continue
+            if k < num_egos and math.cos(yaw[i]) * dx + math.sin(yaw[i]) * dy < -0.5 * length[i]:
+                continue  # an ego behind it
+            if n_path < 0:
+                n_path = _path_points(li, s[i], next_lane[i], reach, lane_len, lane_start, lane_num_points, lane_step, successors,
+                                      num_succ, path_idx, path_d)
             if k < num_egos:
                 # its own box, a little larger, slid along its way until it meets the ego's
-                own = math.cos(yaw[i]) * dx + math.sin(yaw[i]) * dy
-                if own < -0.5 * length[i]:
-                    continue  # behind it
-                d = _path_box_hit(li, s[i], next_lane[i], 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
-                                  ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], reach, lane_len, lane_start,
-                                  lane_num_points, lane_step, points, point_yaw, successors, num_succ)
-                g = d
+                g = _path_box_hit(path_idx, path_d, n_path, 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
+                                  ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
             else:
-                d = _along_path(li, s[i], next_lane[i], ox, oy, 0.5 * width[i] + 0.9 + 0.3 + abs(lateral[i]), reach,
-                                lane_len, lane_start, lane_num_points, lane_step, points, successors, num_succ)
+                d = _along_path(path_idx, path_d, n_path, ox, oy, 0.5 * width[i] + 0.9 + 0.3 + abs(lateral[i]), points)
                 g = max(d - 0.5 * length[i] - 0.9, 0.0)
             if g < gap:
                 gap = g
