@@ -33,17 +33,23 @@ class RouteFollower:
 
     def act(self, env, obs=None) -> np.ndarray:
         env = env.unwrapped
-        x, y, yaw, speed, _, length, _ = env.world.ego
+        speed = float(env.world.ego[3])
         route = env.route
         i = min(env.tracker.index + int(round(self.lookahead_m + speed * 0.3)), len(route.points) - 1)
-        target = world_to_ego(route.points[i], x, y, yaw)
-        distance = max(float(np.hypot(*target)), 1e-3)
-        # pure pursuit: curvature 2 y / d^2, bicycle front-wheel angle atan(L * kappa)
-        curvature = 2.0 * target[1] / distance**2
-        steer_rad = np.arctan(length * curvature)
-        steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
-        accel = float(np.clip(self.speed_gain * (self.target_speed_mps - speed), -1.0, 1.0))
-        return np.array([steer, accel], dtype=np.float32)
+        return pursue(route.points[i], env.world.ego, self.target_speed_mps, self.speed_gain)
+
+
+def pursue(target_xy, ego, target_speed_mps: float, speed_gain: float) -> np.ndarray:
+    """Pure pursuit of the world point ``target_xy`` (curvature 2 y / d^2, bicycle
+    front-wheel angle atan(L kappa)) and P control towards ``target_speed_mps``: the
+    normalised action ``[steer, acceleration]`` of the naive drivers."""
+    x, y, yaw, speed, _, length, _ = ego
+    target = world_to_ego(target_xy, x, y, yaw)
+    distance = max(float(np.hypot(*target)), 1e-3)
+    steer_rad = np.arctan(length * 2.0 * target[1] / distance**2)
+    steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
+    accel = float(np.clip(speed_gain * (target_speed_mps - speed), -1.0, 1.0))
+    return np.array([steer, accel], dtype=np.float32)
 
 
 def corner_cutter() -> RouteFollower:
@@ -75,7 +81,7 @@ class LaneKeeper:
     def act(self, env, obs=None) -> np.ndarray:
         world = env.unwrapped.world
         town = world.town
-        x, y, yaw, speed, _, length, _ = world.ego
+        x, y, speed = (float(v) for v in world.ego[[0, 1, 3]])
         if self._lane < 0:
             self._lane = int(world.ego_match.lane)
         if self._lane < 0:
@@ -95,9 +101,4 @@ class LaneKeeper:
             target = more[min(target_index - len(pts), len(more) - 1)]
         else:
             target = pts[min(target_index, len(pts) - 1)]
-        local = world_to_ego(target, x, y, yaw)
-        distance = max(float(np.hypot(*local)), 1e-3)
-        steer_rad = np.arctan(length * 2.0 * local[1] / distance**2)
-        steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
-        accel = float(np.clip(self.speed_gain * (self.target_speed_mps - speed), -1.0, 1.0))
-        return np.array([steer, accel], dtype=np.float32)
+        return pursue(target, world.ego, self.target_speed_mps, self.speed_gain)
