@@ -243,27 +243,16 @@ def load_results(path: str | Path) -> dict[str, Any]:
     return results
 
 
-def _rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) -> list[tuple[str, dict[str, Any]]]:
-    """(Method label, recomputed summary) of each results dict, in order."""
+def _rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None, open_loop: bool = False) -> list[tuple[str, dict[str, Any]]]:
+    """(Method label, recomputed summary) of each results dict, in order: from its route
+    records, or from its per-log records for open-loop results."""
     if labels is not None and len(labels) != len(results):
         raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
     rows = []
     for index, result in enumerate(results):
         _check_results(result, f"results[{index}]")
         label = str(labels[index]) if labels is not None else str(result["agent"])
-        rows.append((label, summarize(result["routes"])))
-    return rows
-
-
-def _open_loop_rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) -> list[tuple[str, dict[str, Any]]]:
-    """(Method label, recomputed open-loop summary) of each open-loop results dict, in order."""
-    if labels is not None and len(labels) != len(results):
-        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
-    rows = []
-    for index, result in enumerate(results):
-        _check_results(result, f"results[{index}]")
-        label = str(labels[index]) if labels is not None else str(result["agent"])
-        rows.append((label, summarize_open_loop(result["logs"])))
+        rows.append((label, summarize_open_loop(result["logs"]) if open_loop else summarize(result["routes"])))
     return rows
 
 
@@ -383,7 +372,7 @@ def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labe
     if any(open_loop):
         if not all(open_loop):
             raise ValueError("closed-loop and open-loop results make different tables: give them to separate `cat-gym table` calls")
-        return _open_loop_table(_open_loop_rows(results, labels), fmt)
+        return _open_loop_table(_rows(results, labels, open_loop=True), fmt)
     rows = _rows(results, labels)
     if fmt == "markdown":
         return _markdown(rows)
