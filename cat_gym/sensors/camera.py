@@ -514,7 +514,7 @@ def _vehicle_parts(out, n, views, ex, ey, ec, es, x, y, yaw, length, width, kind
         return n
     c, s = math.cos(yaw), math.sin(yaw)
     dist = math.sqrt(bx * bx + by * by)
-    if length * views[0, 6] < views[0, 8] * dist:  # shorter than LOD_PIXELS on screen
+    if length * views[0, 6] < LOD_PIXELS * dist:
         # far away: one box in the body colour, as tall as the vehicle
         top = 0.0
         for p in range(parts.shape[1]):
@@ -897,8 +897,7 @@ class CameraRenderer:
             forward = c.rotation[2]
             heading = forward[:2] / max(np.linalg.norm(forward[:2]), 1e-9)
             tan_h = (0.5 * c.width + 1.0) / c.intrinsics[0, 0] + abs(forward[2])
-            views.append((c.position[0], c.position[1], heading[0], heading[1], tan_h, math.sqrt(1.0 + tan_h * tan_h), c.intrinsics[0, 0], c.position[2],
-                          LOD_PIXELS))
+            views.append((c.position[0], c.position[1], heading[0], heading[1], tan_h, math.sqrt(1.0 + tan_h * tan_h), c.intrinsics[0, 0], c.position[2]))
         self._views = np.array(views, np.float64)
         self._translations = [np.ascontiguousarray(c.translation) for c in self.cameras]
         self._boxes = np.zeros((64, _BOX_WIDTH))
