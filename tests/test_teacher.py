@@ -186,6 +186,51 @@ def test_chunked_sampling_reads_blocks_of_ticks_interleaved():
         EpochSampler(10, 5, chunk=0)
 
 
+def test_a_displaced_pose_shifts_the_view_and_labels_that_lead_back(logs):
+    ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
+    log = ds.log(0)
+    t = int(np.flatnonzero(log._ticks["speed"][: ds.ticks_per_log[0]] > 2.0)[20])
+    base, left = ds.sample(0, t), ds.sample(0, t, pose_offset=(1.0, 0.0))
+    # 1 m to the left, same heading: the goal and the logged path lie 1 m further right
+    np.testing.assert_allclose(left["goal"], base["goal"] - [0.0, 1.0], atol=1e-4)
+    fade = 1.0 - np.arange(1, 11) / 10.0
+    np.testing.assert_allclose(left["waypoints"][:, 1], base["waypoints"][:, 1] - 1.0 + fade, atol=1e-4)
+    np.testing.assert_allclose(left["waypoints"][:, 0], base["waypoints"][:, 0], atol=1e-4)
+    # the route channel moves right in the image by 1 m (2.5 px at the cpu preset's 2.5 px/m)
+    rows = slice(50, 70)
+    shift = np.nonzero(left["bev"][1][rows])[1].mean() - np.nonzero(base["bev"][1][rows])[1].mean()
+    assert 1.5 < shift < 3.5
+    turned = ds.sample(0, t, pose_offset=(0.0, np.radians(10.0)))
+    assert np.hypot(*turned["goal"]) == pytest.approx(np.hypot(*base["goal"]), abs=1e-3)
+    assert turned["goal"][1] < base["goal"][1] - 0.1, "turned left, the goal is further to the right"
+    for key in ("speed", "command"):
+        np.testing.assert_array_equal(left[key], base[key])
+
+
+def test_standing_ticks_are_thinned_and_never_displaced(logs):
+    from cat_gym.data.dataset import PoseAugmented
+    from cat_gym.training.teacher import _thinned_indices
+
+    ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
+    stationary = ds.stationary_mask()
+    assert stationary.shape == (len(ds),) and 0 < stationary.sum() < len(ds)
+    i = int(np.flatnonzero(stationary)[0])
+    li, t = ds.locate(i)
+    assert float(ds.log(li).speed(t)[0]) < 0.1 and np.abs(ds.log(li).waypoints(t)).max() < 0.5
+    kept = _thinned_indices(ds, 0.0, seed=0)
+    np.testing.assert_array_equal(kept, np.flatnonzero(~stationary))
+    assert len(_thinned_indices(ds, 1.0, seed=0)) == len(ds)
+    assert np.flatnonzero(~stationary).size < len(_thinned_indices(ds, 0.5, seed=0)) < len(ds)
+    always = PoseAugmented(ds, fraction=1.0)
+    np.testing.assert_array_equal(always[i]["bev"].numpy(), ds[i]["bev"].numpy())
+    j = next(k for k in range(len(ds)) if float(ds.sample(*ds.locate(k))["speed"][0]) > 2.0)
+    assert not torch.equal(always[j]["waypoints"], ds[j]["waypoints"]), "a moving sample is displaced"
+    never = PoseAugmented(ds, fraction=0.0)
+    assert torch.equal(never[i]["bev"], ds[i]["bev"])
+    with pytest.raises(ValueError, match="fraction"):
+        PoseAugmented(ds, fraction=1.5)
+
+
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
     out = tmp_path / "run"
     cfg = TeacherTrainConfig(data=str(logs), out=str(out), epochs=2, batch_size=16, samples_per_epoch=32, val_samples=16, workers=0,

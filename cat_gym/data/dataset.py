@@ -10,6 +10,8 @@ waypoints, the action the driver chose, the applied control and any extra labels
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
@@ -24,6 +26,7 @@ from cat_gym.data.scene_log import WAYPOINT_COUNT, WAYPOINT_SPACING_TICKS, Scene
 from cat_gym.presets import PRESETS, bev_ego_offset_px
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
 from cat_gym.sensors.camera import CAMERA_NAMES, CameraRenderer, check_rig
+from cat_gym.world.geometry import ego_to_world, world_to_ego
 from cat_gym.world.towns import load_town
 from cat_gym.world.weather import WEATHER_NAMES
 
@@ -216,10 +219,26 @@ class SceneLogDataset(Dataset):
             self._cameras[town] = CameraRenderer(load_town(town), size=self.camera_size, rig=self.camera_rig)
         return self._cameras[town]
 
-    def sample(self, log_index: int, t: int) -> dict[str, Any]:
-        """Tick ``t`` of log ``log_index`` as numpy arrays (the observation exactly as the env's, then the labels)."""
+    def sample(self, log_index: int, t: int, pose_offset: tuple[float, float] | None = None) -> dict[str, Any]:
+        """Tick ``t`` of log ``log_index`` as numpy arrays (the observation exactly as the env's, then the labels).
+
+        ``pose_offset`` ``(lateral_m, yaw_rad)``: the tick seen by an ego displaced that
+        far to its left (negative: right) and turned that much counter-clockwise, the
+        augmentation that shows recoveries a lane-centred expert never drove. The
+        observation is rendered from the displaced pose, ``goal`` is the same world
+        point in its frame, and ``waypoints`` lead back onto the logged path
+        (``SceneLog.waypoints(from_pose=...)``).
+        """
         log = self.log(log_index)
         history = log.history(t)
+        pose = None
+        if pose_offset is not None:
+            lateral, dyaw = (float(v) for v in pose_offset)
+            x, y, yaw = log.ego_pose(t)
+            pose = (x - math.sin(yaw) * lateral, y + math.cos(yaw) * lateral, yaw + dyaw)
+            ego = history[-1].ego.copy()
+            ego[:3] = pose
+            history = history[:-1] + [dataclasses.replace(history[-1], ego=ego)]
         out: dict[str, Any] = {}
         if self.renders_cameras:
             cameras = self.camera_renderer(log.town)
@@ -230,17 +249,32 @@ class SceneLogDataset(Dataset):
         if self.renders_bev:
             out["bev"] = self.bev_renderer(log.town).render(history, log.route_ahead(t))
         out["goal"] = log.goal(t)
+        if pose is not None:
+            world = ego_to_world(out["goal"][None].astype(np.float64), *(float(v) for v in log.ego_pose(t)))
+            out["goal"] = world_to_ego(world, *pose)[0].astype(np.float32)
         out["command"] = log.command(t)
         out["speed"] = log.speed(t)
-        out["waypoints"] = log.waypoints(t)
+        out["waypoints"] = log.waypoints(t, from_pose=pose)
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
         out["control"] = log.control(t)
         out.update(log.labels(t))
         return out
 
+    def stationary_mask(self) -> np.ndarray:
+        """(len(self),) bool: samples where the ego stands and stays (``SceneLog.stationary``)."""
+        parts = []
+        for log_index, count in enumerate(self.ticks_per_log):
+            parts.append(self.log(log_index).stationary()[: int(count)])
+        self.close()  # a parent process should not hand open files to forked workers
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        sample = self.sample(*self.locate(index))
+        return self.to_tensors(self.sample(*self.locate(index)))
+
+    @staticmethod
+    def to_tensors(sample: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """A ``sample`` dict as the tensors a ``DataLoader`` batches."""
         out = {}
         for key, value in sample.items():
             if key == "command":
@@ -263,3 +297,51 @@ class SceneLogDataset(Dataset):
         if self.renders_bev:
             keys.append("bev")
         return keys + ["goal", "command", "speed"]
+
+
+class PoseAugmented(Dataset):
+    """Samples ``indices`` of a ``SceneLogDataset``, a share of them seen from a displaced ego pose.
+
+    Behaviour cloning of an expert that keeps to its lane centre never shows how to
+    come back from beside it, so a cloned driver that drifts keeps drifting. Here a
+    ``fraction`` of the samples whose ego moves at ``min_speed_mps`` or more are
+    rendered from a pose shifted sideways by up to ``lateral_m`` and turned by up to
+    ``yaw_deg`` (uniform), with labels that lead back onto the logged path
+    (``SceneLogDataset.sample(pose_offset=...)``; ChauffeurNet's perturbations, LBC's
+    BEV shifts). A standing ego is never displaced: it cannot move sideways.
+
+    The draws come from a generator per process seeded from ``seed`` and torch's seed
+    of that process (a ``DataLoader`` worker's differs per worker and epoch-iterator).
+    """
+
+    def __init__(self, base: SceneLogDataset, indices: Sequence[int] | None = None, fraction: float = 0.5, lateral_m: float = 1.0,
+                 yaw_deg: float = 10.0, min_speed_mps: float = 1.0, seed: int = 0):
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"fraction must be in [0, 1], got {fraction!r}")
+        if lateral_m < 0 or yaw_deg < 0:
+            raise ValueError(f"lateral_m and yaw_deg must be >= 0, got {lateral_m!r} and {yaw_deg!r}")
+        self.base = base
+        self.indices = np.arange(len(base)) if indices is None else np.asarray(indices, dtype=np.int64)
+        self.fraction, self.lateral_m, self.yaw_rad = float(fraction), float(lateral_m), math.radians(float(yaw_deg))
+        self.min_speed_mps, self.seed = float(min_speed_mps), int(seed)
+        self._rng, self._rng_key = None, None
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def _generator(self) -> np.random.Generator:
+        key = (os.getpid(), torch.initial_seed())
+        if self._rng is None or self._rng_key != key:
+            self._rng, self._rng_key = np.random.default_rng([self.seed, key[1] % (2**63)]), key
+        return self._rng
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        log_index, t = self.base.locate(int(self.indices[index]))
+        offset = None
+        if self.fraction > 0.0:
+            rng = self._generator()
+            draw = rng.random(3)
+            moving = float(self.base.log(log_index).speed(t)[0]) >= self.min_speed_mps
+            if moving and draw[0] < self.fraction:
+                offset = (self.lateral_m * (2.0 * draw[1] - 1.0), self.yaw_rad * (2.0 * draw[2] - 1.0))
+        return self.base.to_tensors(self.base.sample(log_index, t, pose_offset=offset))

@@ -610,12 +610,18 @@ class SceneLog:
         """Whether the log holds the whole future of ``waypoints(t)`` (2.5 s by default)."""
         return self._check(t) + num * spacing_ticks <= self.num_ticks - 1
 
-    def waypoints(self, t: int, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS) -> np.ndarray:
+    def waypoints(self, t: int, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS,
+                  from_pose: tuple[float, float, float] | None = None) -> np.ndarray:
         """(num, 2) float32 the ego's own future positions ``spacing_ticks * k`` ticks after ``t``
         (k = 1..num; 0.25 s .. 2.5 s by default), in the ego frame of tick ``t`` (x forward, y left).
 
         Positions between logged ticks are interpolated linearly. Past the end of the
         log the ego is held at its last logged position (``valid_waypoints`` tells).
+
+        ``from_pose`` (world x, y, yaw): the labels of an ego displaced there at tick ``t``
+        (pose augmentation): the logged path shifted by the displacement, the shift fading
+        linearly to none at the last waypoint, in the displaced ego's frame, so the
+        labels lead back onto the logged path.
         """
         t = self._check(t)
         last = self.num_ticks - 1
@@ -625,8 +631,30 @@ class SceneLog:
         w = (times - i0)[:, None]
         xy = self.ego[:, :2]
         points = (1.0 - w) * xy[i0] + w * xy[i1]
-        x, y, yaw = self.ego[t, :3]
-        return world_to_ego(points, float(x), float(y), float(yaw)).astype(np.float32)
+        x, y, yaw = (float(v) for v in self.ego[t, :3])
+        if from_pose is not None:
+            fade = 1.0 - np.arange(1, num + 1, dtype=np.float64)[:, None] / num
+            points = points + fade * np.array([from_pose[0] - x, from_pose[1] - y])
+            x, y, yaw = (float(v) for v in from_pose)
+        return world_to_ego(points, x, y, yaw).astype(np.float32)
+
+    def ego_pose(self, t: int) -> np.ndarray:
+        """(3,) float64 world ``[x, y, yaw]`` of the ego at tick ``t``."""
+        return self.ego[self._check(t), :3].astype(np.float64)
+
+    def stationary(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, speed_mps: float = 0.1,
+                   moved_m: float = 0.5) -> np.ndarray:
+        """(ticks,) bool: the ego stands (speed under ``speed_mps``) and is still within
+        ``moved_m`` of its place at the last waypoint's time (2.5 s on): the waits at lights
+        and in queues, whose labels are all zero. Ticks without that future are False."""
+        n = self.num_ticks
+        ahead = int(np.ceil(num * spacing_ticks))
+        out = np.zeros(n, dtype=bool)
+        if n > ahead:
+            xy = self.ego[:, :2]
+            moved = np.hypot(*(xy[ahead:] - xy[: n - ahead]).T)
+            out[: n - ahead] = (np.asarray(self._ticks["speed"][: n - ahead]) < speed_mps) & (moved < moved_m)
+        return out
 
     @property
     def duration_s(self) -> float:

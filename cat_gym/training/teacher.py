@@ -34,7 +34,7 @@ import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from cat_gym.data.dataset import SceneLogDataset, log_paths, split_by_route
+from cat_gym.data.dataset import PoseAugmented, SceneLogDataset, log_paths, split_by_route
 from cat_gym.training.common import (
     BEST,
     LAST,
@@ -99,6 +99,18 @@ class TeacherTrainConfig:
     interleaved (None: the preset's, cpu 8, paper 1). A fresh random tick costs a scene-log
     read of its history (about 53 samples/s per rendering worker at the cpu preset); a block
     reads on from the cached snapshots."""
+    keep_stationary: float = 0.3
+    """Share of the training ticks where the expert stands and stays (waits at lights and
+    in queues, a quarter of the logs, labels all zero) kept in the training set. Kept
+    whole, they teach that a standing car stays standing: the inertia problem
+    (Codevilla et al. 2019), a teacher that does not pull away. Validation keeps every tick."""
+    pose_fraction: float = 0.5
+    """Share of the moving training samples seen from a displaced ego pose with labels
+    that lead back to the logged path (``PoseAugmented``); 0 turns the augmentation off."""
+    pose_lateral_m: float = 1.0
+    """Largest sideways displacement (uniform in +-this)."""
+    pose_yaw_deg: float = 10.0
+    """Largest heading displacement (uniform in +-this)."""
     seed: int = 0
     log_every: int = 20
     """Optimiser steps between TensorBoard points."""
@@ -129,6 +141,14 @@ class TeacherTrainConfig:
                 raise ValueError(f"{key} must be an integer >= 0, got {value!r}")
         if not (isinstance(cfg.lr, (int, float)) and cfg.lr > 0):
             raise ValueError(f"lr must be a number > 0, got {cfg.lr!r}")
+        for key in ("keep_stationary", "pose_fraction"):
+            value = getattr(cfg, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{key} must be a number in [0, 1], got {value!r}")
+        for key in ("pose_lateral_m", "pose_yaw_deg"):
+            value = getattr(cfg, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise ValueError(f"{key} must be a number >= 0, got {value!r}")
         if not 0.0 < cfg.lr_gamma <= 1.0:
             raise ValueError(f"lr_gamma must be in (0, 1], got {cfg.lr_gamma!r}")
         return cfg
@@ -136,7 +156,7 @@ class TeacherTrainConfig:
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the run in ``out`` (not ``epochs``: a finished run can be extended)."""
         keep = ("preset", "bev_channels", "val_fraction", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "samples_per_epoch", "val_samples",
-                "sample_chunk", "seed", "model_overrides")
+                "sample_chunk", "keep_stationary", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "seed", "model_overrides")
         return {key: getattr(self, key) for key in keep}
 
 
@@ -154,6 +174,17 @@ def _split(cfg: TeacherTrainConfig) -> tuple[list[Path], list[Path]]:
         raise ValueError(f"{cfg.data} holds {len(train)} scene log(s): at least 2 are needed to hold one route out for validation "
                          "(or give --val-data)")
     return train, val
+
+
+def _thinned_indices(dataset: SceneLogDataset, keep_stationary: float, seed: int):
+    """Indices of ``dataset`` with only a random ``keep_stationary`` share of its standing-and-staying ticks (in order)."""
+    import numpy as np
+
+    if keep_stationary >= 1.0:
+        return np.arange(len(dataset))
+    stationary = dataset.stationary_mask()
+    keep = ~stationary | (np.random.default_rng([seed, 1]).random(len(dataset)) < keep_stationary)
+    return np.flatnonzero(keep)
 
 
 def _loader(dataset, batch_size: int, workers: int, sampler=None) -> DataLoader:
@@ -203,9 +234,12 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         raise ValueError(f"no usable sample: the training logs hold {len(train_set)} and the validation logs {len(val_full)} ticks "
                          "with a logged 2.5 s future")
     val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples, cfg.sample_chunk))
+    train_indices = _thinned_indices(train_set, cfg.keep_stationary, cfg.seed)
+    train_data = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m,
+                               yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed)
     data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
             "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
-            "train_samples": len(train_set), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
+            "train_samples": len(train_set), "train_samples_kept": len(train_data), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
 
     torch.manual_seed(cfg.seed)
     model = Teacher(model_cfg)
@@ -228,8 +262,8 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         start_epoch, step, history, best = int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"]), ckpt.get("best")
     out.mkdir(parents=True, exist_ok=True)
 
-    sampler = EpochSampler(len(train_set), cfg.samples_per_epoch, cfg.seed, chunk=cfg.sample_chunk)
-    train_loader = _loader(train_set, cfg.batch_size, cfg.workers, sampler)
+    sampler = EpochSampler(len(train_data), cfg.samples_per_epoch, cfg.seed, chunk=cfg.sample_chunk)
+    train_loader = _loader(train_data, cfg.batch_size, cfg.workers, sampler)
     val_loader = _loader(val_set, cfg.batch_size, cfg.workers)
     writer = summary_writer(out / "tensorboard", purge_step=step if step else None)
     train_config = {**asdict(cfg), "identity": cfg.identity()}
