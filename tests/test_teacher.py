@@ -256,6 +256,19 @@ def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
         train_teacher(TeacherTrainConfig(**{**cfg.__dict__, "lr": 1e-2}), progress=False)
 
 
+def test_speed_dropout_hides_the_speed_from_the_share_it_drops(logs, tmp_path):
+    def speed_weights(dropout: float) -> torch.Tensor:
+        cfg = TeacherTrainConfig(data=str(logs), out=str(tmp_path / f"run{dropout}"), epochs=1, batch_size=16, samples_per_epoch=32,
+                                 val_samples=16, workers=0, model_overrides=TINY, speed_dropout=dropout)
+        train_teacher(cfg, progress=False)
+        return torch.load(tmp_path / f"run{dropout}" / "last.pt", weights_only=True)["model"]["speed_mlp.0.weight"]
+
+    torch.manual_seed(0)
+    initial = Teacher(TeacherConfig.from_preset("cpu", "full", **TINY)).state_dict()["speed_mlp.0.weight"]
+    assert torch.equal(speed_weights(1.0), initial), "every speed read 0: no gradient reaches the speed input's weights"
+    assert not torch.equal(speed_weights(0.0), initial)
+
+
 def _straight_ahead_checkpoint(path) -> str:
     """A teacher whose every branch says: straight ahead, 1 m per 0.25 s (4 m/s), whatever it sees."""
     cfg = TeacherConfig.from_preset("cpu", "full", **TINY)

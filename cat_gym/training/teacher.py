@@ -111,6 +111,11 @@ class TeacherTrainConfig:
     """Largest sideways displacement (uniform in +-this)."""
     pose_yaw_deg: float = 10.0
     """Largest heading displacement (uniform in +-this)."""
+    speed_dropout: float = 0.5
+    """Share of the training samples whose speed input reads 0. A teacher fed the true speed
+    leaned on it: on the same BEV its waypoints stepped 0.02-0.11 m from standstill and
+    0.4-0.6 m at 4 m/s, so once stopped it stayed stopped. With the speed often unknown,
+    a speed of 0 says little and the BEV decides whether to go."""
     seed: int = 0
     log_every: int = 20
     """Optimiser steps between TensorBoard points."""
@@ -141,7 +146,7 @@ class TeacherTrainConfig:
                 raise ValueError(f"{key} must be an integer >= 0, got {value!r}")
         if not (isinstance(cfg.lr, (int, float)) and cfg.lr > 0):
             raise ValueError(f"lr must be a number > 0, got {cfg.lr!r}")
-        for key in ("keep_stationary", "pose_fraction"):
+        for key in ("keep_stationary", "pose_fraction", "speed_dropout"):
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"{key} must be a number in [0, 1], got {value!r}")
@@ -156,7 +161,8 @@ class TeacherTrainConfig:
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the run in ``out`` (not ``epochs``: a finished run can be extended)."""
         keep = ("preset", "bev_channels", "val_fraction", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "samples_per_epoch", "val_samples",
-                "sample_chunk", "keep_stationary", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "seed", "model_overrides")
+                "sample_chunk", "keep_stationary", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "speed_dropout", "seed",
+                "model_overrides")
         return {key: getattr(self, key) for key in keep}
 
 
@@ -282,9 +288,13 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
             seen_log = 0
             bar = tqdm(total=len(sampler), desc=f"teacher epoch {epoch + 1}/{cfg.epochs}", unit="sample", disable=not progress, leave=False)
             t_wait = time.perf_counter()
+            dropout = torch.Generator().manual_seed(cfg.seed * 100_003 + epoch)
             for batch in train_loader:
                 wait_s += time.perf_counter() - t_wait
-                output = model(batch["bev"], batch["speed"], batch["goal"])
+                speed = batch["speed"]
+                if cfg.speed_dropout > 0.0:
+                    speed = speed.masked_fill(torch.rand(speed.shape[0], 1, generator=dropout) < cfg.speed_dropout, 0.0)
+                output = model(batch["bev"], speed, batch["goal"])
                 losses = teacher_bc_loss(output, batch["waypoints"], batch["command"])
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
