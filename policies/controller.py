@@ -3,8 +3,11 @@
 ``WaypointController`` turns 10 ego-frame waypoints (x forward, y left, metres,
 0.25 s apart) into the env action ``[steer, acceleration]`` (steer > 0 turns right,
 acceleration > 0 throttle, < 0 brake). Gains and rules follow the LAV / CaT agents
-(REFERENCE.md): turn PID 1.0 / 0.5 / 0.2 on the angle to an aim waypoint (degrees
-/ 90), speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
+(REFERENCE.md) except the turn PID, which is TCP's 1.25 / 0.75 / 0.3 on the angle to an
+aim waypoint (degrees / 90): with LAV's 1.0 / 0.5 / 0.2 the shipped teacher swung wide
+out of right turns into the oncoming lane (longest6 routes 0, 6, 12, 18, 24, 30, one
+repetition: RC 86.9, vehicle collisions 5.99 / km, lane changes 3.84 / km; with TCP's
+gains RC 100, 3.17 / km, 0.20 / km). Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
 0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
 the mean step is under 0.2 m, and a creep rule after a long stop.
 """
@@ -16,7 +19,12 @@ from collections import deque
 
 import numpy as np
 
+from cat_gym.world.kinematics import EGO_LENGTH_M, MAX_STEER_RAD
+
 WAYPOINT_SPACING_S = 0.25
+LATERAL_MODES = ("pid", "pursuit")
+"""``pid``: the turn PID on the angle to the aim waypoint; ``pursuit``: pure pursuit of it
+(curvature 2 y / d^2, front-wheel angle atan(wheelbase x curvature))."""
 NUM_WAYPOINTS = 10
 
 
@@ -41,9 +49,13 @@ class PID:
 class WaypointController:
     """Waypoints (10, 2) in the ego frame and the ego speed -> ``[steer, acceleration]``."""
 
-    def __init__(self, turn_gains=(1.0, 0.5, 0.2), speed_gains=(5.0, 0.5, 1.0), window: int = 40, max_throttle: float = 0.8,
+    def __init__(self, turn_gains=(1.25, 0.75, 0.3), speed_gains=(5.0, 0.5, 1.0), window: int = 40, max_throttle: float = 0.8,
                  max_speed_mps: float = 35.0 / 3.6, aim_index: int = 3, brake_step_m: float = 0.2, creep_after_s: float = 20.0,
-                 creep_speed_mps: float = 1.0, creep_for_s: float = 1.5, dt_s: float = 0.1):
+                 creep_speed_mps: float = 1.0, creep_for_s: float = 1.5, dt_s: float = 0.1, lateral: str = "pid",
+                 wheelbase_m: float = EGO_LENGTH_M):
+        if lateral not in LATERAL_MODES:
+            raise ValueError(f"lateral={lateral!r} is invalid: expected one of {LATERAL_MODES}")
+        self.lateral, self.wheelbase_m = lateral, float(wheelbase_m)
         self.turn = PID(*turn_gains, window=window)
         self.speed = PID(*speed_gains, window=window)
         self.max_throttle = max_throttle
@@ -82,8 +94,12 @@ class WaypointController:
         aim = wp[min(self.aim_index, len(wp) - 1)]
         if np.hypot(*aim) < 1.0:
             aim = wp[-1]
-        angle = math.degrees(math.atan2(aim[1], aim[0])) / 90.0 if np.hypot(*aim) > 0.5 else 0.0
-        steer_left = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        if self.lateral == "pursuit":
+            distance_sq = max(float(aim[0] ** 2 + aim[1] ** 2), 0.25)
+            steer_left = float(np.clip(math.atan(self.wheelbase_m * 2.0 * aim[1] / distance_sq) / MAX_STEER_RAD, -1.0, 1.0))
+        else:
+            angle = math.degrees(math.atan2(aim[1], aim[0])) / 90.0 if np.hypot(*aim) > 0.5 else 0.0
+            steer_left = float(np.clip(self.turn.step(angle), -1.0, 1.0))
         if brake:
             self.speed.step(desired - speed_mps)
             return np.array([-steer_left, -1.0], dtype=np.float32)

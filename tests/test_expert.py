@@ -140,6 +140,18 @@ def test_waypoint_controller_follows_straight_and_curved_waypoints():
         ctrl.control(np.full((10, 2), np.nan), 1.0)
 
 
+def test_waypoint_controller_pure_pursuit_steers_the_bicycle_onto_the_aim_point():
+    from cat_gym.world.kinematics import EGO_LENGTH_M, MAX_STEER_RAD
+
+    ctrl = WaypointController(lateral="pursuit")
+    wp = np.stack([np.arange(1, 11) * 1.0, -0.1 * np.arange(1, 11) ** 2], axis=1)  # curving right
+    aim = wp[3]
+    expected = np.arctan(EGO_LENGTH_M * 2.0 * aim[1] / (aim @ aim)) / MAX_STEER_RAD
+    assert ctrl.control(wp, 4.0)[0] == pytest.approx(-expected, abs=1e-5) and -expected > 0.1  # steer > 0 is right
+    with pytest.raises(ValueError, match="lateral"):
+        WaypointController(lateral="stanley")
+
+
 def test_pid_windowed_integral():
     pid = PID(1.0, 1.0, 0.0, window=4)
     outs = [pid.step(1.0) for _ in range(6)]
