@@ -42,8 +42,11 @@ def _evaluate(args: argparse.Namespace) -> int:
             raise ValueError("--data is for --open-loop evaluation; a closed-loop evaluation drives the routes of --suite")
         out = args.out or "runs/evaluate"
         routes = _parse_routes(args.routes)
+        agent_kwargs = json.loads(args.agent_kwargs) if args.agent_kwargs else {}
+        if not isinstance(agent_kwargs, dict):
+            raise ValueError(f"--agent-kwargs must be a JSON object of the agent's keyword arguments, got {args.agent_kwargs!r}")
         cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=out, workers=args.workers, seed=args.seed,
-                         checkpoint=args.checkpoint, routes=routes)
+                         checkpoint=args.checkpoint, routes=routes, agent_kwargs=agent_kwargs)
         results = evaluate(cfg)
     print(make_table([results], "markdown"))
     print(f"results: {out}/results.json")
@@ -126,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--checkpoint", default=None, help="checkpoint of a trained agent (teacher: default the shipped one)")
     ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
+    ev.add_argument("--agent-kwargs", default=None,
+                    help='JSON keyword arguments of the agent, e.g. \'{"controller": {"aim_index": 2}}\' for the teacher')
     ev.add_argument("--open-loop", action="store_true", help="open loop on held-out scene logs (--data): ADE, FDE, collision rate")
     ev.add_argument("--data", default=None, help="scene logs of the open-loop evaluation")
     ev.add_argument("--stride", type=int, default=1, help="open loop: every stride-th tick of each log")

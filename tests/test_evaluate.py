@@ -111,3 +111,15 @@ def test_bad_arguments_raise():
         evaluate(EvalConfig(suite="nope"), progress=False)
     with pytest.raises(ValueError, match="outside suite"):
         evaluate(EvalConfig(suite="quick", routes=[99]), progress=False)
+
+
+def test_the_recorded_command_repeats_routes_and_agent_arguments():
+    import shlex
+
+    from cat_gym.benchmark.evaluate import eval_command
+
+    cfg = EvalConfig(agent="teacher", suite="longest6", routes=[0, 6], seed=3, agent_kwargs={"controller": {"aim_index": 2}}, out="runs/x")
+    words = shlex.split(eval_command(cfg))
+    assert words[:2] == ["cat-gym", "evaluate"] and words[words.index("--routes") + 1] == "0,6"
+    assert json.loads(words[words.index("--agent-kwargs") + 1]) == {"controller": {"aim_index": 2}}
+    assert "--routes" not in eval_command(EvalConfig()) and "--agent-kwargs" not in eval_command(EvalConfig())

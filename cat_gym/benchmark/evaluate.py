@@ -177,8 +177,17 @@ def results_from_records(cfg: EvalConfig, records: list[dict]) -> dict:
     return {"agent": cfg.agent, "suite": cfg.suite, "repetitions": cfg.repetitions, "seed": cfg.seed, "checkpoint": cfg.checkpoint,
             "routes": routes, "summary": summarize(routes) if routes else {},
             "wall_s": round(sum(r.get("wall_s", 0.0) for r in ordered), 1),
-            "command": f"cat-gym evaluate --agent {cfg.agent} --suite {cfg.suite} --repetitions {cfg.repetitions} --seed {cfg.seed}"
-                       + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "") + f" --out {cfg.out}"}
+            "agent_kwargs": cfg.agent_kwargs, "command": eval_command(cfg)}
+
+
+def eval_command(cfg: EvalConfig) -> str:
+    """The ``cat-gym evaluate`` command line of ``cfg``."""
+    import shlex
+
+    return (f"cat-gym evaluate --agent {cfg.agent} --suite {cfg.suite} --repetitions {cfg.repetitions} --seed {cfg.seed}"
+            + (f" --routes {','.join(str(i) for i in cfg.routes)}" if cfg.routes else "")
+            + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "")
+            + (f" --agent-kwargs {shlex.quote(json.dumps(cfg.agent_kwargs))}" if cfg.agent_kwargs else "") + f" --out {cfg.out}")
 
 
 def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
