@@ -28,6 +28,14 @@ LATERAL_MODES = ("pid", "pursuit")
 NUM_WAYPOINTS = 10
 
 
+def pursuit_steer_left(target_x: float, target_y: float, wheelbase_m: float, min_distance_m: float) -> float:
+    """Pure pursuit of an ego-frame point: curvature 2 y / d^2 (d at least ``min_distance_m``),
+    bicycle front-wheel angle atan(wheelbase x curvature), as a normalised steer in [-1, 1],
+    positive turning left (the env's action steer is its negative)."""
+    distance_sq = max(target_x * target_x + target_y * target_y, min_distance_m * min_distance_m)
+    return float(np.clip(math.atan(wheelbase_m * 2.0 * target_y / distance_sq) / MAX_STEER_RAD, -1.0, 1.0))
+
+
 class PID:
     """PID with a windowed integral (the mean of the last ``window`` errors)."""
 
@@ -95,8 +103,7 @@ class WaypointController:
         if np.hypot(*aim) < 1.0:
             aim = wp[-1]
         if self.lateral == "pursuit":
-            distance_sq = max(float(aim[0] ** 2 + aim[1] ** 2), 0.25)
-            steer_left = float(np.clip(math.atan(self.wheelbase_m * 2.0 * aim[1] / distance_sq) / MAX_STEER_RAD, -1.0, 1.0))
+            steer_left = pursuit_steer_left(float(aim[0]), float(aim[1]), self.wheelbase_m, min_distance_m=0.5)
         else:
             angle = math.degrees(math.atan2(aim[1], aim[0])) / 90.0 if np.hypot(*aim) > 0.5 else 0.0
             steer_left = float(np.clip(self.turn.step(angle), -1.0, 1.0))

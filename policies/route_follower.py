@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from cat_gym.world.geometry import world_to_ego
-from cat_gym.world.kinematics import MAX_STEER_RAD
+from policies.controller import pursuit_steer_left
 
 
 class RouteFollower:
@@ -45,9 +45,7 @@ def pursue(target_xy, ego, target_speed_mps: float, speed_gain: float) -> np.nda
     normalised action ``[steer, acceleration]`` of the naive drivers."""
     x, y, yaw, speed, _, length, _ = ego
     target = world_to_ego(target_xy, x, y, yaw)
-    distance = max(float(np.hypot(*target)), 1e-3)
-    steer_rad = np.arctan(length * 2.0 * target[1] / distance**2)
-    steer = float(np.clip(-steer_rad / MAX_STEER_RAD, -1.0, 1.0))
+    steer = -pursuit_steer_left(float(target[0]), float(target[1]), float(length), min_distance_m=1e-3)
     accel = float(np.clip(speed_gain * (target_speed_mps - speed), -1.0, 1.0))
     return np.array([steer, accel], dtype=np.float32)
 
