@@ -68,8 +68,9 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TeacherTrainConfig(data=args.data, out=args.out, preset=args.preset, bev_channels=args.bev_channels, val_data=args.val_data,
                              val_fraction=args.val_fraction, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                              lr_step_epochs=args.lr_step_epochs, samples_per_epoch=args.samples_per_epoch, val_samples=args.val_samples, sample_chunk=args.sample_chunk,
-                             keep_stationary=args.keep_stationary, pose_fraction=args.pose_fraction,
-                             speed_dropout=args.speed_dropout, workers=args.workers, threads=args.threads, seed=args.seed, fresh=args.fresh, model_overrides=overrides)
+                             workers=args.workers, threads=args.threads, seed=args.seed, fresh=args.fresh, model_overrides=overrides,
+                             **{key: getattr(args, key) for key in ("keep_stationary", "pose_fraction", "speed_dropout")
+                                if getattr(args, key) is not None})
     summary = train_teacher(cfg)
     print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
                       "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
@@ -151,9 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--samples-per-epoch", type=int, default=None, help="random samples per epoch (cpu 16000; 0: all, the paper's)")
     tr.add_argument("--val-samples", type=int, default=None, help="validation samples (cpu 2000; 0: all)")
     tr.add_argument("--sample-chunk", type=int, default=None, help="consecutive ticks per random block of samples (cpu 8, paper 1)")
-    tr.add_argument("--keep-stationary", type=float, default=0.3, help="share of the standing-and-staying ticks kept for training")
-    tr.add_argument("--pose-fraction", type=float, default=0.5, help="share of moving samples seen from a displaced pose (0: off)")
-    tr.add_argument("--speed-dropout", type=float, default=0.5, help="share of training samples whose speed input reads 0")
+    tr.add_argument("--keep-stationary", type=float, default=None, help="share of the standing-and-staying ticks kept for training (default 0.3)")
+    tr.add_argument("--pose-fraction", type=float, default=None, help="share of moving samples seen from a displaced pose (default 0.5; 0: off)")
+    tr.add_argument("--speed-dropout", type=float, default=None, help="share of training samples whose speed input reads 0 (default 0.5)")
     tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")
     tr.add_argument("--threads", type=int, default=None, help="torch threads of the trainer (cpu 1; 0: torch's default)")
     tr.add_argument("--seed", type=int, default=0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import shlex
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -182,8 +183,6 @@ def results_from_records(cfg: EvalConfig, records: list[dict]) -> dict:
 
 def eval_command(cfg: EvalConfig) -> str:
     """The ``cat-gym evaluate`` command line of ``cfg``."""
-    import shlex
-
     return (f"cat-gym evaluate --agent {cfg.agent} --suite {cfg.suite} --repetitions {cfg.repetitions} --seed {cfg.seed}"
             + (f" --routes {','.join(str(i) for i in cfg.routes)}" if cfg.routes else "")
             + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "")

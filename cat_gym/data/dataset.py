@@ -231,10 +231,11 @@ class SceneLogDataset(Dataset):
         """
         log = self.log(log_index)
         history = log.history(t)
-        pose = None
+        pose = logged = None
         if pose_offset is not None:
             lateral, dyaw = (float(v) for v in pose_offset)
-            x, y, yaw = log.ego_pose(t)
+            logged = tuple(float(v) for v in log.ego_pose(t))
+            x, y, yaw = logged
             pose = (x - math.sin(yaw) * lateral, y + math.cos(yaw) * lateral, yaw + dyaw)
             ego = history[-1].ego.copy()
             ego[:3] = pose
@@ -250,7 +251,7 @@ class SceneLogDataset(Dataset):
             out["bev"] = self.bev_renderer(log.town).render(history, log.route_ahead(t))
         out["goal"] = log.goal(t)
         if pose is not None:
-            world = ego_to_world(out["goal"][None].astype(np.float64), *(float(v) for v in log.ego_pose(t)))
+            world = ego_to_world(out["goal"][None].astype(np.float64), *logged)
             out["goal"] = world_to_ego(world, *pose)[0].astype(np.float32)
         out["command"] = log.command(t)
         out["speed"] = log.speed(t)

@@ -631,7 +631,7 @@ class SceneLog:
         w = (times - i0)[:, None]
         xy = self.ego[:, :2]
         points = (1.0 - w) * xy[i0] + w * xy[i1]
-        x, y, yaw = (float(v) for v in self.ego[t, :3])
+        x, y, yaw = (float(v) for v in self.ego_pose(t))
         if from_pose is not None:
             fade = 1.0 - np.arange(1, num + 1, dtype=np.float64)[:, None] / num
             points = points + fade * np.array([from_pose[0] - x, from_pose[1] - y])

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
@@ -184,8 +185,6 @@ def _split(cfg: TeacherTrainConfig) -> tuple[list[Path], list[Path]]:
 
 def _thinned_indices(dataset: SceneLogDataset, keep_stationary: float, seed: int):
     """Indices of ``dataset`` with only a random ``keep_stationary`` share of its standing-and-staying ticks (in order)."""
-    import numpy as np
-
     if keep_stationary >= 1.0:
         return np.arange(len(dataset))
     stationary = dataset.stationary_mask()
