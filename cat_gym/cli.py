@@ -69,7 +69,7 @@ def _train(args: argparse.Namespace) -> int:
                              val_fraction=args.val_fraction, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                              lr_step_epochs=args.lr_step_epochs, samples_per_epoch=args.samples_per_epoch, val_samples=args.val_samples, sample_chunk=args.sample_chunk,
                              workers=args.workers, threads=args.threads, seed=args.seed, fresh=args.fresh, model_overrides=overrides,
-                             **{key: getattr(args, key) for key in ("keep_stationary", "pose_fraction", "speed_dropout")
+                             **{key: getattr(args, key) for key in ("keep_stationary", "turn_repeat", "pose_fraction", "speed_dropout")
                                 if getattr(args, key) is not None})
     summary = train_teacher(cfg)
     print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
@@ -153,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-samples", type=int, default=None, help="validation samples (cpu 2000; 0: all)")
     tr.add_argument("--sample-chunk", type=int, default=None, help="consecutive ticks per random block of samples (cpu 8, paper 1)")
     tr.add_argument("--keep-stationary", type=float, default=None, help="share of the standing-and-staying ticks kept for training (default 0.3)")
+    tr.add_argument("--turn-repeat", type=int, default=None, help="turning ticks are seen this many times as often (default 1)")
     tr.add_argument("--pose-fraction", type=float, default=None, help="share of moving samples seen from a displaced pose (default 0.5; 0: off)")
     tr.add_argument("--speed-dropout", type=float, default=None, help="share of training samples whose speed input reads 0 (default 0.5)")
     tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")

@@ -14,8 +14,10 @@ from cat_gym.benchmark.open_loop import (
     OpenLoopConfig,
     displacement_errors,
     evaluate_open_loop,
+    lateral_gain,
     trajectory_boxes,
     trajectory_collides,
+    turn_summary,
     waypoint_ticks,
 )
 from cat_gym.benchmark.table import load_results, make_table
@@ -231,6 +233,25 @@ def test_standing_ticks_are_thinned_and_never_displaced(logs):
         PoseAugmented(ds, fraction=1.5)
 
 
+def test_turning_ticks_are_repeated(logs):
+    from cat_gym.training.teacher import _with_turns_repeated
+
+    ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
+    turning = ds.turning_mask(2.0)
+    assert turning.shape == (len(ds),) and 0 < turning.sum() < len(ds)
+    for index, expected in ((int(np.flatnonzero(turning)[0]), True), (int(np.flatnonzero(~turning)[0]), False)):
+        last = ds.log(ds.locate(index)[0]).waypoints(ds.locate(index)[1])[-1]
+        assert (abs(last[1]) > 2.0) == expected, f"the last waypoint {last} of tick {index}"
+    everything = np.arange(len(ds))
+    repeated = _with_turns_repeated(ds, everything, 3, 2.0)
+    np.testing.assert_array_equal(np.bincount(repeated, minlength=len(ds)), 1 + 2 * turning)
+    np.testing.assert_array_equal(repeated[: len(ds)], everything)
+    assert np.all(np.diff(repeated[len(ds): len(ds) + int(turning.sum())]) > 0), "each copy keeps tick order"
+    assert _with_turns_repeated(ds, everything, 1, 2.0) is everything
+    with pytest.raises(ValueError, match="turn_repeat"):
+        TeacherTrainConfig(turn_repeat=0).resolved()
+
+
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
     out = tmp_path / "run"
     cfg = TeacherTrainConfig(data=str(logs), out=str(out), epochs=2, batch_size=16, samples_per_epoch=32, val_samples=16, workers=0,
@@ -325,6 +346,18 @@ def test_displacement_errors_of_hand_made_trajectories():
     assert float(ade_t[0]) == pytest.approx(5.0) and float(fde_t[0]) == pytest.approx(5.0)
 
 
+def test_turn_lateral_gain_of_hand_made_offsets():
+    logged = np.array([5.0, -6.0, 4.0, -4.0, 0.5, -1.0])  # last waypoints' y: two left turns, two right, two straight
+    assert lateral_gain(logged, logged) == pytest.approx(1.0)
+    assert lateral_gain(0.5 * logged, logged) == pytest.approx(0.5)
+    half_right = np.where(logged < 0, 0.5 * logged, logged)
+    turns = turn_summary(half_right, logged, min_lateral_m=3.0)
+    assert turns["all"]["samples"] == 4 and turns["left"]["samples"] == 2 and turns["right"]["samples"] == 2
+    assert turns["left"]["lateral_gain"] == pytest.approx(1.0) and turns["right"]["lateral_gain"] == pytest.approx(0.5)
+    assert turns["all"]["lateral_gain"] == pytest.approx((25 + 16 + 18 + 8) / (25 + 36 + 16 + 16))
+    assert turn_summary(logged, logged, min_lateral_m=10.0)["all"] == {"samples": 0, "lateral_gain": None}
+
+
 def test_collisions_of_hand_made_trajectories():
     ego = np.array([100.0, 50.0, np.pi / 2, 5.0, 0.0, 4.6, 2.0])  # facing north (world +y)
     straight = np.stack([np.arange(1.0, 11.0) * 1.25, np.zeros(10)], axis=1)  # 12.5 m ahead in 2.5 s
@@ -372,6 +405,7 @@ def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path)
     assert results["mode"] == "open_loop" and results["num_logs"] == 2 and summary["samples"] == results["num_samples"] > 50
     assert summary["ade_m"] == pytest.approx(0.0, abs=1e-6) and summary["fde_m"] == pytest.approx(0.0, abs=1e-6)
     assert summary["collision_rate"] == summary["expert_collision_rate"]
+    assert results["turns"]["all"]["samples"] > 0 and results["turns"]["all"]["lateral_gain"] == pytest.approx(1.0)
     loaded = load_results(tmp_path / "ol")
     assert loaded["summary"] == pytest.approx(summary)
     table = make_table([loaded], "markdown")

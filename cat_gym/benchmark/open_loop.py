@@ -21,9 +21,13 @@ Means are over samples (every ``stride``-th usable tick of every log, usable = i
 
     {"agent", "mode": "open_loop", "data", "checkpoint", "stride", "num_logs", "num_samples",
      "summary": {"samples", "ade_m", "fde_m", "collision_rate", "expert_collision_rate"},
-     "per_command": {command name: the same keys}, "logs": [{"file", the same keys}], "command"}
+     "per_command": {command name: the same keys}, "turns": turn_summary(...),
+     "logs": [{"file", the same keys}], "command"}
 
 with rates in [0, 1]; ``cat-gym table`` reads it (columns ADE, FDE, Collision).
+``turns`` says whether the plans bend as much as the expert's paths where those bend
+(``turn_summary``: the slope of the predicted last waypoint's sideways offset on the
+logged one over the samples turning more than 3 m, 1 when they bend alike).
 An agent is evaluated open loop when it has ``predict_waypoints(batch) -> (B, 10, 2)``
 and ``dataset_settings()`` (the ``SceneLogDataset`` arguments of its observation).
 """
@@ -55,6 +59,28 @@ from cat_gym.world.state import PEDESTRIAN_RADIUS_M, Snapshot
 RESULTS = "results.json"
 HEADING_MIN_STEP_M = 0.05
 """Below this step between waypoints the ego box keeps its previous heading."""
+TURN_LATERAL_M = 3.0
+"""A sample is a turn when its logged last waypoint lies more than this sideways (``turns`` of the results)."""
+
+
+def lateral_gain(pred_y: np.ndarray, target_y: np.ndarray) -> float:
+    """Least-squares slope through the origin of predicted on logged sideways offsets: 1 when
+    the plans bend as much as the logged paths, under 1 when they bend less (nan when empty)."""
+    pred_y, target_y = np.asarray(pred_y, np.float64), np.asarray(target_y, np.float64)
+    denominator = float(np.sum(target_y**2))
+    return float(np.sum(pred_y * target_y) / denominator) if denominator > 0 else math.nan
+
+
+def turn_summary(pred_y: np.ndarray, target_y: np.ndarray, min_lateral_m: float = TURN_LATERAL_M) -> dict[str, Any]:
+    """How far the plans bend in the turns: over the samples whose logged last waypoint lies more
+    than ``min_lateral_m`` sideways, their count and ``lateral_gain`` of the last waypoints' y
+    (ego frame, left positive), over all of them and over the left and right ones."""
+    pred_y, target_y = np.asarray(pred_y, np.float64), np.asarray(target_y, np.float64)
+    out: dict[str, Any] = {"min_lateral_m": min_lateral_m}
+    for name, mask in (("all", np.abs(target_y) > min_lateral_m), ("left", target_y > min_lateral_m), ("right", target_y < -min_lateral_m)):
+        gain = lateral_gain(pred_y[mask], target_y[mask])
+        out[name] = {"samples": int(mask.sum()), "lateral_gain": None if math.isnan(gain) else gain}
+    return out
 
 
 def displacement_errors(pred: torch.Tensor | np.ndarray, target: torch.Tensor | np.ndarray) -> tuple[Any, Any]:
@@ -208,6 +234,7 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
     actors = _ActorCache()
     per_log: dict[int, dict[str, float]] = {}
     per_command: dict[int, dict[str, float]] = {}
+    last_y: list[tuple[np.ndarray, np.ndarray]] = []
     t0 = time.perf_counter()
     bar = tqdm(total=len(indices), desc=f"{agent.name} open loop", unit="sample", disable=not progress)
     for batch in loader:
@@ -215,6 +242,7 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
         target = batch["waypoints"]
         ade, fde = displacement_errors(pred, target)
         pred_np, target_np = pred.numpy(), target.numpy()
+        last_y.append((pred_np[:, -1, 1], target_np[:, -1, 1]))
         for i, index in enumerate(batch["index"].tolist()):
             log_index, t = dataset.locate(index)
             log = dataset.log(log_index)
@@ -239,7 +267,8 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
     logs = [{"file": dataset.paths[i].name, **means(per_log[i])} for i in sorted(per_log)]
     results = {"agent": agent.name, "mode": MODE, "data": str(cfg.data), "checkpoint": cfg.checkpoint, "stride": cfg.stride,
                "num_logs": len(logs), "num_samples": len(indices), "summary": summarize_open_loop(logs),
-               "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)}, "logs": logs,
+               "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)},
+               "turns": turn_summary(np.concatenate([p for p, _ in last_y]), np.concatenate([t for _, t in last_y])), "logs": logs,
                "wall_s": round(time.perf_counter() - t0, 1),
                "command": f"cat-gym evaluate --agent {cfg.agent} --open-loop --data {cfg.data} --stride {cfg.stride}"
                           + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "") + f" --out {cfg.out}"}

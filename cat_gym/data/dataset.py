@@ -264,9 +264,17 @@ class SceneLogDataset(Dataset):
 
     def stationary_mask(self) -> np.ndarray:
         """(len(self),) bool: samples where the ego stands and stays (``SceneLog.stationary``)."""
+        return self._tick_mask("stationary")
+
+    def turning_mask(self, lateral_m: float = 2.0) -> np.ndarray:
+        """(len(self),) bool: samples whose logged future bends more than ``lateral_m`` sideways (``SceneLog.turning``)."""
+        return self._tick_mask("turning", lateral_m=lateral_m)
+
+    def _tick_mask(self, name: str, **kwargs: Any) -> np.ndarray:
+        """The per-tick bool array ``SceneLog.<name>(**kwargs)`` of every log, cut to its samples and joined."""
         parts = []
         for log_index, count in enumerate(self.ticks_per_log):
-            parts.append(self.log(log_index).stationary()[: int(count)])
+            parts.append(getattr(self.log(log_index), name)(**kwargs)[: int(count)])
         self.close()  # a parent process should not hand open files to forked workers
         return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
 

@@ -656,6 +656,19 @@ class SceneLog:
             out[: n - ahead] = (np.asarray(self._ticks["speed"][: n - ahead]) < speed_mps) & (moved < moved_m)
         return out
 
+    def turning(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, lateral_m: float = 2.0) -> np.ndarray:
+        """(ticks,) bool: at the last waypoint's time (2.5 s on) the ego is more than
+        ``lateral_m`` sideways of where it points now (its own frame at the tick): the
+        turns and sharp curves, whose labels bend. Ticks without that future are False."""
+        n = self.num_ticks
+        ahead = int(np.ceil(num * spacing_ticks))
+        out = np.zeros(n, dtype=bool)
+        if n > ahead:
+            x, y, yaw = (self.ego[:, k].astype(np.float64) for k in range(3))
+            dx, dy = x[ahead:] - x[: n - ahead], y[ahead:] - y[: n - ahead]
+            out[: n - ahead] = np.abs(-np.sin(yaw[: n - ahead]) * dx + np.cos(yaw[: n - ahead]) * dy) > lateral_m
+        return out
+
     @property
     def duration_s(self) -> float:
         return float(max(self.num_ticks - 1, 0) * DT_S)

@@ -105,6 +105,15 @@ class TeacherTrainConfig:
     in queues, a quarter of the logs, labels all zero) kept in the training set. Kept
     whole, they teach that a standing car stays standing: the inertia problem
     (Codevilla et al. 2019), a teacher that does not pull away. Validation keeps every tick."""
+    turn_repeat: int = 1
+    """Each training tick whose logged future bends more than ``turn_lateral_m`` sideways is
+    seen this many times as often (1: as often as any other). At 2 m, 15 % of the ticks
+    of data/train are turns (18 % of those kept after thinning the waits), and the
+    teacher's paths bent less than the expert's in them (open loop on data/val, the
+    final waypoint's sideways offset regressed on the logged one: 0.77 over the ticks
+    bending more than 3 m, 0.38 under RIGHT)."""
+    turn_lateral_m: float = 2.0
+    """A tick is a turn when its position 2.5 s on lies more than this sideways of its heading."""
     pose_fraction: float = 0.5
     """Share of the moving training samples seen from a displaced ego pose with labels
     that lead back to the logged path (``PoseAugmented``); 0 turns the augmentation off."""
@@ -137,7 +146,7 @@ class TeacherTrainConfig:
             if values[key] == 0:
                 values[key] = None
         cfg = TeacherTrainConfig(**values)
-        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every", "sample_chunk"):
+        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every", "sample_chunk", "turn_repeat"):
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
@@ -151,7 +160,7 @@ class TeacherTrainConfig:
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"{key} must be a number in [0, 1], got {value!r}")
-        for key in ("pose_lateral_m", "pose_yaw_deg"):
+        for key in ("pose_lateral_m", "pose_yaw_deg", "turn_lateral_m"):
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
                 raise ValueError(f"{key} must be a number >= 0, got {value!r}")
@@ -162,7 +171,7 @@ class TeacherTrainConfig:
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the run in ``out`` (not ``epochs``: a finished run can be extended)."""
         keep = ("preset", "bev_channels", "val_fraction", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "samples_per_epoch", "val_samples",
-                "sample_chunk", "keep_stationary", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "speed_dropout", "seed",
+                "sample_chunk", "keep_stationary", "turn_repeat", "turn_lateral_m", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "speed_dropout", "seed",
                 "model_overrides")
         return {key: getattr(self, key) for key in keep}
 
@@ -190,6 +199,16 @@ def _thinned_indices(dataset: SceneLogDataset, keep_stationary: float, seed: int
     stationary = dataset.stationary_mask()
     keep = ~stationary | (np.random.default_rng([seed, 1]).random(len(dataset)) < keep_stationary)
     return np.flatnonzero(keep)
+
+
+def _with_turns_repeated(dataset: SceneLogDataset, indices: np.ndarray, repeat: int, lateral_m: float) -> np.ndarray:
+    """``indices`` followed by ``repeat - 1`` more copies of those of them that are turns
+    (``SceneLogDataset.turning_mask``), each copy in order so that random blocks of
+    consecutive positions stay blocks of consecutive ticks."""
+    if repeat <= 1:
+        return indices
+    turns = indices[dataset.turning_mask(lateral_m)[indices]]
+    return np.concatenate([indices] + [turns] * (repeat - 1))
 
 
 def _loader(dataset, batch_size: int, workers: int, sampler=None) -> DataLoader:
@@ -239,12 +258,14 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         raise ValueError(f"no usable sample: the training logs hold {len(train_set)} and the validation logs {len(val_full)} ticks "
                          "with a logged 2.5 s future")
     val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples, cfg.sample_chunk))
-    train_indices = _thinned_indices(train_set, cfg.keep_stationary, cfg.seed)
+    kept = _thinned_indices(train_set, cfg.keep_stationary, cfg.seed)
+    train_indices = _with_turns_repeated(train_set, kept, cfg.turn_repeat, cfg.turn_lateral_m)
     train_data = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m,
                                yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed)
     data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
             "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
-            "train_samples": len(train_set), "train_samples_kept": len(train_data), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
+            "train_samples": len(train_set), "train_samples_kept": len(kept),
+            "train_positions": len(train_data), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
 
     torch.manual_seed(cfg.seed)
     model = Teacher(model_cfg)
@@ -255,7 +276,9 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
     if last_path.exists() and not cfg.fresh:
         ckpt = load_checkpoint(last_path, KIND)
         problems = config_differences(ckpt["model_config"], model_cfg.as_dict())
-        problems += config_differences(ckpt["train_config"].get("identity", {}), cfg.identity())
+        # settings added after a run was made read as their defaults, which is what that run did
+        saved = {**TeacherTrainConfig().identity(), **ckpt["train_config"].get("identity", {})}
+        problems += config_differences(saved, cfg.identity())
         if ckpt["data"]["hash"] != data["hash"]:
             problems.append(f"data: {ckpt['data']['hash']} -> {data['hash']} (other scene logs)")
         if problems:
