@@ -252,6 +252,18 @@ def test_turning_ticks_are_repeated(logs):
         TeacherTrainConfig(turn_repeat=0).resolved()
 
 
+def test_training_command_repeats_the_settings_that_differ():
+    from cat_gym.training.teacher import train_command
+
+    plain = train_command(TeacherTrainConfig(data="d", out="o", val_data="v"))
+    assert plain == "cat-gym train teacher --data d --preset cpu --bev-channels full --out o --val-data v"
+    changed = train_command(TeacherTrainConfig(data="d", out="o", bev_channels="basic", epochs=5, turn_repeat=3, samples_per_epoch=0,
+                                               model_overrides={"base_width": 8}))
+    assert changed == ("cat-gym train teacher --data d --preset cpu --bev-channels basic --out o --epochs 5 --samples-per-epoch 0 "
+                       "--turn-repeat 3 --model '{\"base_width\": 8}'")
+    assert "--epochs" not in train_command(TeacherTrainConfig(preset="paper", epochs=80))
+
+
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
     out = tmp_path / "run"
     cfg = TeacherTrainConfig(data=str(logs), out=str(out), epochs=2, batch_size=16, samples_per_epoch=32, val_samples=16, workers=0,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -174,6 +175,30 @@ class TeacherTrainConfig:
                 "sample_chunk", "keep_stationary", "turn_repeat", "turn_lateral_m", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "speed_dropout", "seed",
                 "model_overrides")
         return {key: getattr(self, key) for key in keep}
+
+
+_FLAGGED = ("val_fraction", "epochs", "batch_size", "lr", "lr_step_epochs", "samples_per_epoch", "val_samples", "sample_chunk",
+            "keep_stationary", "turn_repeat", "pose_fraction", "speed_dropout", "workers", "threads", "seed")
+"""Settings of ``cat-gym train teacher`` with a flag of their own (``--`` and the name with dashes)."""
+
+
+def train_command(cfg: TeacherTrainConfig) -> str:
+    """The ``cat-gym train teacher`` command line of ``cfg``: its data, preset, channels and
+    output, and a flag for every setting that differs from the preset's default."""
+    cfg = cfg.resolved()
+    default = TeacherTrainConfig(preset=cfg.preset).resolved()
+    parts = [f"cat-gym train teacher --data {cfg.data} --preset {cfg.preset} --bev-channels {cfg.bev_channels} --out {cfg.out}"]
+    if cfg.val_data:
+        parts.append(f"--val-data {cfg.val_data}")
+    for key in _FLAGGED:
+        value = getattr(cfg, key)
+        if key == "val_fraction" and cfg.val_data:
+            continue
+        if value != getattr(default, key):
+            parts.append(f"--{key.replace('_', '-')} {0 if value is None else value}")
+    if cfg.model_overrides:
+        parts.append(f"--model {shlex.quote(json.dumps(cfg.model_overrides))}")
+    return " ".join(parts)
 
 
 def _model_config(cfg: TeacherTrainConfig):
@@ -376,7 +401,6 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
             dataset.close()
     summary = {"out": str(out), "best": best, "epochs": cfg.epochs, "steps": step, "parameters": n_params, "model_config": model_cfg.as_dict(),
                "data": {k: v for k, v in data.items() if not k.endswith("_logs")}, "history": history,
-               "command": f"cat-gym train teacher --data {cfg.data} --preset {cfg.preset} --bev-channels {cfg.bev_channels} --out {cfg.out}"
-                          + (f" --val-data {cfg.val_data}" if cfg.val_data else "")}
+               "command": train_command(cfg)}
     atomic_write_json(out / "summary.json", summary)
     return summary
