@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-samples", type=int, default=None, help="validation samples (cpu 2000; 0: all)")
     tr.add_argument("--sample-chunk", type=int, default=None, help="consecutive ticks per random block of samples (cpu 8, paper 1)")
     tr.add_argument("--keep-stationary", type=float, default=None, help="share of the standing-and-staying ticks kept for training (default 0.3)")
-    tr.add_argument("--turn-repeat", type=int, default=None, help="turning ticks are seen this many times as often (default 1)")
+    tr.add_argument("--turn-repeat", type=int, default=None, help="ticks whose path bends more than 2 m are seen this many times as often (default 3; 1: off)")
     tr.add_argument("--pose-fraction", type=float, default=None, help="share of moving samples seen from a displaced pose (default 0.5; 0: off)")
     tr.add_argument("--speed-dropout", type=float, default=None, help="share of training samples whose speed input reads 0 (default 0.5)")
     tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")

@@ -250,6 +250,11 @@ def test_turning_ticks_are_repeated(logs):
     assert _with_turns_repeated(ds, everything, 1, 2.0) is everything
     with pytest.raises(ValueError, match="turn_repeat"):
         TeacherTrainConfig(turn_repeat=0).resolved()
+    # a run saved before the setting existed repeated nothing; it resumes only as such
+    from cat_gym.training.teacher import saved_identity
+
+    old = {k: v for k, v in TeacherTrainConfig(turn_repeat=1).resolved().identity().items() if not k.startswith("turn_")}
+    assert saved_identity({"identity": old}) == TeacherTrainConfig(turn_repeat=1).resolved().identity()
 
 
 def test_training_command_repeats_the_settings_that_differ():
@@ -257,10 +262,10 @@ def test_training_command_repeats_the_settings_that_differ():
 
     plain = train_command(TeacherTrainConfig(data="d", out="o", val_data="v"))
     assert plain == "cat-gym train teacher --data d --preset cpu --bev-channels full --out o --val-data v"
-    changed = train_command(TeacherTrainConfig(data="d", out="o", bev_channels="basic", epochs=5, turn_repeat=3, samples_per_epoch=0,
+    changed = train_command(TeacherTrainConfig(data="d", out="o", bev_channels="basic", epochs=5, turn_repeat=1, samples_per_epoch=0,
                                                model_overrides={"base_width": 8}))
     assert changed == ("cat-gym train teacher --data d --preset cpu --bev-channels basic --out o --epochs 5 --samples-per-epoch 0 "
-                       "--turn-repeat 3 --model '{\"base_width\": 8}'")
+                       "--turn-repeat 1 --model '{\"base_width\": 8}'")
     assert "--epochs" not in train_command(TeacherTrainConfig(preset="paper", epochs=80))
 
 

@@ -106,13 +106,13 @@ class TeacherTrainConfig:
     in queues, a quarter of the logs, labels all zero) kept in the training set. Kept
     whole, they teach that a standing car stays standing: the inertia problem
     (Codevilla et al. 2019), a teacher that does not pull away. Validation keeps every tick."""
-    turn_repeat: int = 1
+    turn_repeat: int = 3
     """Each training tick whose logged future bends more than ``turn_lateral_m`` sideways is
-    seen this many times as often (1: as often as any other). At 2 m, 15 % of the ticks
-    of data/train are turns (18 % of those kept after thinning the waits), and the
-    teacher's paths bent less than the expert's in them (open loop on data/val, the
-    final waypoint's sideways offset regressed on the logged one: 0.77 over the ticks
-    bending more than 3 m, 0.38 under RIGHT)."""
+    seen this many times as often (1: as often as any other, the setting before
+    2026-12-13). At 2 m, 15 % of the ticks of data/train are turns (18 % of those kept
+    after thinning the waits). Trained with 1, the teacher's paths bent less than the
+    expert's where those bend (open loop ``turns``: 0.77 of the logged sideways offset),
+    and after right turns it ended in the oncoming lane; with 3, 0.85."""
     turn_lateral_m: float = 2.0
     """A tick is a turn when its position 2.5 s on lies more than this sideways of its heading."""
     pose_fraction: float = 0.5
@@ -199,6 +199,15 @@ def train_command(cfg: TeacherTrainConfig) -> str:
     if cfg.model_overrides:
         parts.append(f"--model {shlex.quote(json.dumps(cfg.model_overrides))}")
     return " ".join(parts)
+
+
+LEGACY_SETTINGS = {"turn_repeat": 1, "turn_lateral_m": 2.0}
+"""What runs made before a setting existed did: their checkpoints lack it."""
+
+
+def saved_identity(train_config: dict[str, Any]) -> dict[str, Any]:
+    """The ``identity`` of a checkpoint's ``train_config``, with the settings it predates filled in (``LEGACY_SETTINGS``)."""
+    return {**LEGACY_SETTINGS, **train_config.get("identity", {})}
 
 
 def _model_config(cfg: TeacherTrainConfig):
@@ -301,9 +310,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
     if last_path.exists() and not cfg.fresh:
         ckpt = load_checkpoint(last_path, KIND)
         problems = config_differences(ckpt["model_config"], model_cfg.as_dict())
-        # settings added after a run was made read as their defaults, which is what that run did
-        saved = {**TeacherTrainConfig().identity(), **ckpt["train_config"].get("identity", {})}
-        problems += config_differences(saved, cfg.identity())
+        problems += config_differences(saved_identity(ckpt["train_config"]), cfg.identity())
         if ckpt["data"]["hash"] != data["hash"]:
             problems.append(f"data: {ckpt['data']['hash']} -> {data['hash']} (other scene logs)")
         if problems:
