@@ -14,7 +14,7 @@ import dataclasses
 import math
 import os
 from collections import OrderedDict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -264,17 +264,17 @@ class SceneLogDataset(Dataset):
 
     def stationary_mask(self) -> np.ndarray:
         """(len(self),) bool: samples where the ego stands and stays (``SceneLog.stationary``)."""
-        return self._tick_mask("stationary")
+        return self._tick_mask(SceneLog.stationary)
 
     def turning_mask(self, lateral_m: float = 2.0) -> np.ndarray:
         """(len(self),) bool: samples whose logged future bends more than ``lateral_m`` sideways (``SceneLog.turning``)."""
-        return self._tick_mask("turning", lateral_m=lateral_m)
+        return self._tick_mask(lambda log: log.turning(lateral_m=lateral_m))
 
-    def _tick_mask(self, name: str, **kwargs: Any) -> np.ndarray:
-        """The per-tick bool array ``SceneLog.<name>(**kwargs)`` of every log, cut to its samples and joined."""
+    def _tick_mask(self, per_log: Callable[[SceneLog], np.ndarray]) -> np.ndarray:
+        """The per-tick bool arrays ``per_log(log)`` of every log, each cut to its samples, joined."""
         parts = []
         for log_index, count in enumerate(self.ticks_per_log):
-            parts.append(getattr(self.log(log_index), name)(**kwargs)[: int(count)])
+            parts.append(per_log(self.log(log_index))[: int(count)])
         self.close()  # a parent process should not hand open files to forked workers
         return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
 

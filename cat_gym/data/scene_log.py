@@ -642,32 +642,39 @@ class SceneLog:
         """(3,) float64 world ``[x, y, yaw]`` of the ego at tick ``t``."""
         return self.ego[self._check(t), :3].astype(np.float64)
 
+    def _over_future(self, num: int, spacing_ticks: float, test) -> np.ndarray:
+        """(ticks,) bool: ``test(ahead, m)`` for the first ``m`` ticks, those with a logged
+        future ``ahead`` ticks on (the last waypoint's time); False for the rest."""
+        n = self.num_ticks
+        ahead = int(np.ceil(num * spacing_ticks))
+        out = np.zeros(n, dtype=bool)
+        if n > ahead:
+            out[: n - ahead] = test(ahead, n - ahead)
+        return out
+
     def stationary(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, speed_mps: float = 0.1,
                    moved_m: float = 0.5) -> np.ndarray:
         """(ticks,) bool: the ego stands (speed under ``speed_mps``) and is still within
         ``moved_m`` of its place at the last waypoint's time (2.5 s on): the waits at lights
         and in queues, whose labels are all zero. Ticks without that future are False."""
-        n = self.num_ticks
-        ahead = int(np.ceil(num * spacing_ticks))
-        out = np.zeros(n, dtype=bool)
-        if n > ahead:
-            xy = self.ego[:, :2]
-            moved = np.hypot(*(xy[ahead:] - xy[: n - ahead]).T)
-            out[: n - ahead] = (np.asarray(self._ticks["speed"][: n - ahead]) < speed_mps) & (moved < moved_m)
-        return out
+        xy = self.ego[:, :2]
+
+        def test(ahead: int, m: int) -> np.ndarray:
+            moved = np.hypot(*(xy[ahead:] - xy[:m]).T)
+            return (np.asarray(self._ticks["speed"][:m]) < speed_mps) & (moved < moved_m)
+
+        return self._over_future(num, spacing_ticks, test)
 
     def turning(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, lateral_m: float = 2.0) -> np.ndarray:
         """(ticks,) bool: at the last waypoint's time (2.5 s on) the ego is more than
         ``lateral_m`` sideways of where it points now (its own frame at the tick): the
         turns and sharp curves, whose labels bend. Ticks without that future are False."""
-        n = self.num_ticks
-        ahead = int(np.ceil(num * spacing_ticks))
-        out = np.zeros(n, dtype=bool)
-        if n > ahead:
-            x, y, yaw = (self.ego[:, k].astype(np.float64) for k in range(3))
-            dx, dy = x[ahead:] - x[: n - ahead], y[ahead:] - y[: n - ahead]
-            out[: n - ahead] = np.abs(-np.sin(yaw[: n - ahead]) * dx + np.cos(yaw[: n - ahead]) * dy) > lateral_m
-        return out
+        pose = self.ego[:, :3].astype(np.float64)
+
+        def test(ahead: int, m: int) -> np.ndarray:
+            return np.abs(world_to_ego(pose[ahead:, :2], pose[:m, 0], pose[:m, 1], pose[:m, 2])[:, 1]) > lateral_m
+
+        return self._over_future(num, spacing_ticks, test)
 
     @property
     def duration_s(self) -> float:
