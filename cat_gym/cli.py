@@ -65,12 +65,8 @@ def _train(args: argparse.Namespace) -> int:
     overrides = json.loads(args.model) if args.model else None
     if overrides is not None and not isinstance(overrides, dict):
         raise ValueError(f"--model must be a JSON object of teacher settings, got {args.model!r}")
-    cfg = TeacherTrainConfig(data=args.data, out=args.out, preset=args.preset, bev_channels=args.bev_channels, val_data=args.val_data,
-                             val_fraction=args.val_fraction, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                             lr_step_epochs=args.lr_step_epochs, samples_per_epoch=args.samples_per_epoch, val_samples=args.val_samples, sample_chunk=args.sample_chunk,
-                             workers=args.workers, threads=args.threads, seed=args.seed, fresh=args.fresh, model_overrides=overrides,
-                             **{key: getattr(args, key) for key in ("keep_stationary", "turn_repeat", "pose_fraction", "speed_dropout")
-                                if getattr(args, key) is not None})
+    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
+    cfg = TeacherTrainConfig(**settings, model_overrides=overrides)
     summary = train_teacher(cfg)
     print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
                       "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
@@ -173,6 +169,18 @@ def build_parser() -> argparse.ArgumentParser:
     co.set_defaults(func=_collect)
     add_table_parser(sub)
     return parser
+
+
+def train_setting_flags() -> dict[str, str]:
+    """``TeacherTrainConfig`` setting -> its ``cat-gym train`` flag, read from the parser itself,
+    so that the recorded training command (``training.teacher.train_command``) knows every flag."""
+    from dataclasses import fields
+
+    from cat_gym.training.teacher import TeacherTrainConfig
+
+    names = {f.name for f in fields(TeacherTrainConfig)}
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return {a.dest: a.option_strings[-1] for a in sub.choices["train"]._actions if a.option_strings and a.dest in names}
 
 
 def _cpus() -> int:

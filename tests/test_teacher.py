@@ -219,10 +219,10 @@ def test_standing_ticks_are_thinned_and_never_displaced(logs):
     i = int(np.flatnonzero(stationary)[0])
     li, t = ds.locate(i)
     assert float(ds.log(li).speed(t)[0]) < 0.1 and np.abs(ds.log(li).waypoints(t)).max() < 0.5
-    kept = _thinned_indices(ds, 0.0, seed=0)
+    kept = _thinned_indices(stationary, 0.0, seed=0)
     np.testing.assert_array_equal(kept, np.flatnonzero(~stationary))
-    assert len(_thinned_indices(ds, 1.0, seed=0)) == len(ds)
-    assert np.flatnonzero(~stationary).size < len(_thinned_indices(ds, 0.5, seed=0)) < len(ds)
+    assert len(_thinned_indices(stationary, 1.0, seed=0)) == len(ds)
+    assert np.flatnonzero(~stationary).size < len(_thinned_indices(stationary, 0.5, seed=0)) < len(ds)
     always = PoseAugmented(ds, fraction=1.0)
     np.testing.assert_array_equal(always[i]["bev"].numpy(), ds[i]["bev"].numpy())
     j = next(k for k in range(len(ds)) if float(ds.sample(*ds.locate(k))["speed"][0]) > 2.0)
@@ -243,11 +243,14 @@ def test_turning_ticks_are_repeated(logs):
         last = ds.log(ds.locate(index)[0]).waypoints(ds.locate(index)[1])[-1]
         assert (abs(last[1]) > 2.0) == expected, f"the last waypoint {last} of tick {index}"
     everything = np.arange(len(ds))
-    repeated = _with_turns_repeated(ds, everything, 3, 2.0)
+    repeated = _with_turns_repeated(turning, everything, 3)
     np.testing.assert_array_equal(np.bincount(repeated, minlength=len(ds)), 1 + 2 * turning)
     np.testing.assert_array_equal(repeated[: len(ds)], everything)
     assert np.all(np.diff(repeated[len(ds): len(ds) + int(turning.sum())]) > 0), "each copy keeps tick order"
-    assert _with_turns_repeated(ds, everything, 1, 2.0) is everything
+    assert _with_turns_repeated(turning, everything, 1) is everything
+    both = ds.stationary_and_turning_masks(2.0)  # one pass over the logs gives the same two masks
+    np.testing.assert_array_equal(both[0], ds.stationary_mask())
+    np.testing.assert_array_equal(both[1], turning)
     with pytest.raises(ValueError, match="turn_repeat"):
         TeacherTrainConfig(turn_repeat=0).resolved()
     # a run saved before the setting existed repeated nothing; it resumes only as such
@@ -267,6 +270,18 @@ def test_training_command_repeats_the_settings_that_differ():
     assert changed == ("cat-gym train teacher --data d --preset cpu --bev-channels basic --out o --epochs 5 --samples-per-epoch 0 "
                        "--turn-repeat 1 --model '{\"base_width\": 8}'")
     assert "--epochs" not in train_command(TeacherTrainConfig(preset="paper", epochs=80))
+
+
+def test_recorded_training_command_parses_back_to_the_same_settings():
+    import shlex
+
+    from cat_gym.cli import build_parser, train_setting_flags
+    from cat_gym.training.teacher import train_command
+
+    cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3)
+    args = build_parser().parse_args(shlex.split(train_command(cfg))[1:])
+    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
+    assert TeacherTrainConfig(**settings).resolved().identity() == cfg.resolved().identity()
 
 
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):

@@ -264,19 +264,26 @@ class SceneLogDataset(Dataset):
 
     def stationary_mask(self) -> np.ndarray:
         """(len(self),) bool: samples where the ego stands and stays (``SceneLog.stationary``)."""
-        return self._tick_mask(SceneLog.stationary)
+        return self._tick_masks(SceneLog.stationary)[0]
 
     def turning_mask(self, lateral_m: float = 2.0) -> np.ndarray:
         """(len(self),) bool: samples whose logged future bends more than ``lateral_m`` sideways (``SceneLog.turning``)."""
-        return self._tick_mask(lambda log: log.turning(lateral_m=lateral_m))
+        return self._tick_masks(lambda log: log.turning(lateral_m=lateral_m))[0]
 
-    def _tick_mask(self, per_log: Callable[[SceneLog], np.ndarray]) -> np.ndarray:
-        """The per-tick bool arrays ``per_log(log)`` of every log, each cut to its samples, joined."""
-        parts = []
+    def stationary_and_turning_masks(self, lateral_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+        """``stationary_mask()`` and ``turning_mask(lateral_m)`` from one pass over the logs."""
+        stationary, turning = self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m))
+        return stationary, turning
+
+    def _tick_masks(self, *per_log: Callable[[SceneLog], np.ndarray]) -> tuple[np.ndarray, ...]:
+        """For each function, its per-tick bool arrays ``f(log)`` of every log, each cut to the log's samples, joined."""
+        parts: list[list[np.ndarray]] = [[] for _ in per_log]
         for log_index, count in enumerate(self.ticks_per_log):
-            parts.append(per_log(self.log(log_index))[: int(count)])
+            log = self.log(log_index)
+            for part, f in zip(parts, per_log):
+                part.append(f(log)[: int(count)])
         self.close()  # a parent process should not hand open files to forked workers
-        return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
+        return tuple(np.concatenate(part) if part else np.zeros(0, dtype=bool) for part in parts)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return self.to_tensors(self.sample(*self.locate(index)))

@@ -177,25 +177,26 @@ class TeacherTrainConfig:
         return {key: getattr(self, key) for key in keep}
 
 
-_FLAGGED = ("val_fraction", "epochs", "batch_size", "lr", "lr_step_epochs", "samples_per_epoch", "val_samples", "sample_chunk",
-            "keep_stationary", "turn_repeat", "pose_fraction", "speed_dropout", "workers", "threads", "seed")
-"""Settings of ``cat-gym train teacher`` with a flag of their own (``--`` and the name with dashes)."""
+_ALWAYS_WRITTEN = ("data", "preset", "bev_channels", "out", "val_data", "fresh")
+"""Settings that ``train_command`` writes in its fixed part (or, ``fresh``, never)."""
 
 
 def train_command(cfg: TeacherTrainConfig) -> str:
     """The ``cat-gym train teacher`` command line of ``cfg``: its data, preset, channels and
     output, and a flag for every setting that differs from the preset's default."""
+    from cat_gym.cli import train_setting_flags
+
     cfg = cfg.resolved()
     default = TeacherTrainConfig(preset=cfg.preset).resolved()
     parts = [f"cat-gym train teacher --data {cfg.data} --preset {cfg.preset} --bev-channels {cfg.bev_channels} --out {cfg.out}"]
     if cfg.val_data:
         parts.append(f"--val-data {cfg.val_data}")
-    for key in _FLAGGED:
+    for key, flag in train_setting_flags().items():
         value = getattr(cfg, key)
-        if key == "val_fraction" and cfg.val_data:
+        if key in _ALWAYS_WRITTEN or (key == "val_fraction" and cfg.val_data):
             continue
         if value != getattr(default, key):
-            parts.append(f"--{key.replace('_', '-')} {0 if value is None else value}")
+            parts.append(f"{flag} {0 if value is None else value}")
     if cfg.model_overrides:
         parts.append(f"--model {shlex.quote(json.dumps(cfg.model_overrides))}")
     return " ".join(parts)
@@ -226,22 +227,22 @@ def _split(cfg: TeacherTrainConfig) -> tuple[list[Path], list[Path]]:
     return train, val
 
 
-def _thinned_indices(dataset: SceneLogDataset, keep_stationary: float, seed: int):
-    """Indices of ``dataset`` with only a random ``keep_stationary`` share of its standing-and-staying ticks (in order)."""
+def _thinned_indices(stationary: np.ndarray, keep_stationary: float, seed: int) -> np.ndarray:
+    """Sample indices with only a random ``keep_stationary`` share of the standing-and-staying
+    ticks (``stationary``, ``SceneLogDataset.stationary_mask``), in order."""
     if keep_stationary >= 1.0:
-        return np.arange(len(dataset))
-    stationary = dataset.stationary_mask()
-    keep = ~stationary | (np.random.default_rng([seed, 1]).random(len(dataset)) < keep_stationary)
+        return np.arange(len(stationary))
+    keep = ~stationary | (np.random.default_rng([seed, 1]).random(len(stationary)) < keep_stationary)
     return np.flatnonzero(keep)
 
 
-def _with_turns_repeated(dataset: SceneLogDataset, indices: np.ndarray, repeat: int, lateral_m: float) -> np.ndarray:
+def _with_turns_repeated(turning: np.ndarray, indices: np.ndarray, repeat: int) -> np.ndarray:
     """``indices`` followed by ``repeat - 1`` more copies of those of them that are turns
-    (``SceneLogDataset.turning_mask``), each copy in order so that random blocks of
-    consecutive positions stay blocks of consecutive ticks."""
+    (``turning``, ``SceneLogDataset.turning_mask``), each copy in order so that random blocks
+    of consecutive positions stay blocks of consecutive ticks."""
     if repeat <= 1:
         return indices
-    turns = indices[dataset.turning_mask(lateral_m)[indices]]
+    turns = indices[turning[indices]]
     return np.concatenate([indices] + [turns] * (repeat - 1))
 
 
@@ -292,8 +293,9 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         raise ValueError(f"no usable sample: the training logs hold {len(train_set)} and the validation logs {len(val_full)} ticks "
                          "with a logged 2.5 s future")
     val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples, cfg.sample_chunk))
-    kept = _thinned_indices(train_set, cfg.keep_stationary, cfg.seed)
-    train_indices = _with_turns_repeated(train_set, kept, cfg.turn_repeat, cfg.turn_lateral_m)
+    stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
+    kept = _thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
+    train_indices = _with_turns_repeated(turning, kept, cfg.turn_repeat)
     train_data = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m,
                                yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed)
     data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
