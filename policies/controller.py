@@ -7,7 +7,14 @@ acceleration > 0 throttle, < 0 brake). Gains and rules follow the LAV / CaT agen
 aim waypoint (degrees / 90): with LAV's 1.0 / 0.5 / 0.2 the shipped teacher swung wide
 out of right turns into the oncoming lane (longest6 routes 0, 6, 12, 18, 24, 30, one
 repetition: RC 86.9, vehicle collisions 5.99 / km, lane changes 3.84 / km; with TCP's
-gains RC 100, 3.17 / km, 0.20 / km). Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
+gains RC 100, 3.17 / km, 0.20 / km). The turn PID's integral restarts whenever the
+angle error changes sign (``turn_anti_windup``, on by default): with the plain windowed
+integral the memory of a turn kept steering after the turn had ended, and the teacher
+came out of right turns onto the kerb side, into the parked cars (33 of the 173
+collisions of ``results/teacher_longest6.json`` were with the layout), and out of left
+turns into the oncoming lane. On every other route of ``town0205`` (20 routes, the
+shipped teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1, layout
+collisions 6 -> 0. Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
 0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
 the mean step is under 0.2 m, and a creep rule after a long stop.
 """
@@ -37,10 +44,15 @@ def pursuit_steer_left(target_x: float, target_y: float, wheelbase_m: float, min
 
 
 class PID:
-    """PID with a windowed integral (the mean of the last ``window`` errors)."""
+    """PID with a windowed integral (the mean of the last ``window`` errors).
 
-    def __init__(self, kp: float, ki: float, kd: float, window: int = 40):
+    ``reset_on_sign_change``: when the error changes sign, the integral restarts from
+    that error (anti-windup: the memory of a long turn does not push on past its end).
+    """
+
+    def __init__(self, kp: float, ki: float, kd: float, window: int = 40, reset_on_sign_change: bool = False):
         self.kp, self.ki, self.kd = kp, ki, kd
+        self.reset_on_sign_change = bool(reset_on_sign_change)
         self._errors: deque[float] = deque([0.0] * window, maxlen=window)
 
     def reset(self) -> None:
@@ -48,6 +60,12 @@ class PID:
             self._errors[i] = 0.0
 
     def step(self, error: float) -> float:
+        previous = self._errors[-1]
+        if self.reset_on_sign_change and error * previous < 0.0:
+            derivative = error - previous
+            self.reset()
+            self._errors.append(float(error))
+            return self.kp * error + self.ki * sum(self._errors) / len(self._errors) + self.kd * derivative
         self._errors.append(float(error))
         integral = sum(self._errors) / len(self._errors)
         derivative = self._errors[-1] - self._errors[-2]
@@ -60,11 +78,11 @@ class WaypointController:
     def __init__(self, turn_gains=(1.25, 0.75, 0.3), speed_gains=(5.0, 0.5, 1.0), window: int = 40, max_throttle: float = 0.8,
                  max_speed_mps: float = 35.0 / 3.6, aim_index: int = 3, brake_step_m: float = 0.2, creep_after_s: float = 20.0,
                  creep_speed_mps: float = 1.0, creep_for_s: float = 1.5, dt_s: float = 0.1, lateral: str = "pid",
-                 wheelbase_m: float = EGO_LENGTH_M):
+                 wheelbase_m: float = EGO_LENGTH_M, turn_anti_windup: bool = True):
         if lateral not in LATERAL_MODES:
             raise ValueError(f"lateral={lateral!r} is invalid: expected one of {LATERAL_MODES}")
         self.lateral, self.wheelbase_m = lateral, float(wheelbase_m)
-        self.turn = PID(*turn_gains, window=window)
+        self.turn = PID(*turn_gains, window=window, reset_on_sign_change=turn_anti_windup)
         self.speed = PID(*speed_gains, window=window)
         self.max_throttle = max_throttle
         self.max_speed_mps = max_speed_mps

@@ -152,10 +152,34 @@ def test_waypoint_controller_pure_pursuit_steers_the_bicycle_onto_the_aim_point(
         WaypointController(lateral="stanley")
 
 
+def test_waypoint_controller_does_not_steer_on_past_the_end_of_a_turn():
+    x = np.arange(1, 11) * 1.0
+    left = np.stack([x, 0.08 * x ** 2], axis=1)
+    back_right = np.stack([x, -0.1 * x], axis=1)  # out of the turn, the plan leads slightly right
+    steer = {}
+    for anti_windup in (False, True):
+        ctrl = WaypointController(turn_anti_windup=anti_windup)
+        for _ in range(40):  # a 4 s left turn fills the integral window
+            ctrl.control(left, 4.0)
+        ctrl.control(back_right, 4.0)  # (the derivative kick of the switch itself steers right either way)
+        steer[anti_windup] = ctrl.control(back_right, 4.0)[0]
+    assert steer[False] < 0.0 < steer[True]  # steer > 0 is right: the wound-up integral still steers left
+
+
 def test_pid_windowed_integral():
     pid = PID(1.0, 1.0, 0.0, window=4)
     outs = [pid.step(1.0) for _ in range(6)]
     assert outs[0] == pytest.approx(1.25) and outs[-1] == pytest.approx(2.0)
+
+
+def test_pid_reset_on_sign_change_forgets_the_integral_of_the_other_side():
+    plain, reset = PID(1.0, 1.0, 0.0, window=4), PID(1.0, 1.0, 0.0, window=4, reset_on_sign_change=True)
+    for _ in range(4):
+        assert plain.step(1.0) == reset.step(1.0)
+    # the error flips: the plain integral still pulls the old way, the reset one restarts from -0.5
+    assert plain.step(-0.5) == pytest.approx(-0.5 + (3 * 1.0 - 0.5) / 4)
+    assert reset.step(-0.5) == pytest.approx(-0.5 + (-0.5) / 4)
+    assert reset.step(-0.5) == pytest.approx(-0.5 + (-1.0) / 4)  # and accumulates again on the new side
 
 
 def test_suites_are_fixed_by_code():
