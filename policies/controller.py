@@ -16,7 +16,9 @@ turns into the oncoming lane. On every other route of ``town0205`` (20 routes, t
 shipped teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1, layout
 collisions 6 -> 0. Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
 0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
-the mean step is under 0.2 m, and a creep rule after a long stop.
+the mean step is under 0.2 m, and a creep rule after a long stop. The aim waypoint is
+the fourth; when it is closer than ``min_aim_m`` (1 m) the last one is aimed at instead
+(3 m made the teacher worse on ``town0205``).
 """
 
 from __future__ import annotations
@@ -78,7 +80,8 @@ class WaypointController:
     def __init__(self, turn_gains=(1.25, 0.75, 0.3), speed_gains=(5.0, 0.5, 1.0), window: int = 40, max_throttle: float = 0.8,
                  max_speed_mps: float = 35.0 / 3.6, aim_index: int = 3, brake_step_m: float = 0.2, creep_after_s: float = 20.0,
                  creep_speed_mps: float = 1.0, creep_for_s: float = 1.5, dt_s: float = 0.1, lateral: str = "pid",
-                 wheelbase_m: float = EGO_LENGTH_M, turn_anti_windup: bool = True):
+                 wheelbase_m: float = EGO_LENGTH_M, turn_anti_windup: bool = True,
+                 min_aim_m: float = 1.0):
         if lateral not in LATERAL_MODES:
             raise ValueError(f"lateral={lateral!r} is invalid: expected one of {LATERAL_MODES}")
         self.lateral, self.wheelbase_m = lateral, float(wheelbase_m)
@@ -87,6 +90,7 @@ class WaypointController:
         self.max_throttle = max_throttle
         self.max_speed_mps = max_speed_mps
         self.aim_index = aim_index
+        self.min_aim_m = float(min_aim_m)
         self.brake_step_m = brake_step_m
         self.creep_after_s, self.creep_speed_mps, self.creep_for_s = creep_after_s, creep_speed_mps, creep_for_s
         self.dt_s = dt_s
@@ -118,7 +122,7 @@ class WaypointController:
             desired = max(desired, self.creep_speed_mps)
         brake = desired < self.brake_step_m / WAYPOINT_SPACING_S and self._creep_left_s <= 0.0
         aim = wp[min(self.aim_index, len(wp) - 1)]
-        if np.hypot(*aim) < 1.0:
+        if np.hypot(*aim) < self.min_aim_m:  # a short plan: aim at its end
             aim = wp[-1]
         if self.lateral == "pursuit":
             steer_left = pursuit_steer_left(float(aim[0]), float(aim[1]), self.wheelbase_m, min_distance_m=0.5)
