@@ -11,10 +11,11 @@ gains RC 100, 3.17 / km, 0.20 / km). The turn PID's integral restarts whenever t
 angle error changes sign (``turn_anti_windup``, on by default): with the plain windowed
 integral the memory of a turn kept steering after the turn had ended, and the teacher
 came out of right turns onto the kerb side, into the parked cars (33 of the 173
-collisions of ``results/teacher_longest6.json`` were with the layout), and out of left
-turns into the oncoming lane. On every other route of ``town0205`` (20 routes, the
-shipped teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1, layout
-collisions 6 -> 0. Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
+collisions of ``results/teacher_windup/longest6.json`` were with the layout), and out of
+left turns into the oncoming lane. Chosen on every other route of ``town0205`` (20
+routes, the shipped teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1,
+layout collisions 6 -> 0. On ``longest6`` it cut the layout collisions from 33 to 10
+but did not raise DS (13.8 against 19.7, ``results/teacher_cpu_full.md``). Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
 0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
 the mean step is under 0.2 m, and a creep rule after a long stop. The aim waypoint is
 the fourth; when it is closer than ``min_aim_m`` (1 m) the last one is aimed at instead
@@ -62,16 +63,12 @@ class PID:
             self._errors[i] = 0.0
 
     def step(self, error: float) -> float:
-        previous = self._errors[-1]
+        error, previous = float(error), self._errors[-1]
         if self.reset_on_sign_change and error * previous < 0.0:
-            derivative = error - previous
             self.reset()
-            self._errors.append(float(error))
-            return self.kp * error + self.ki * sum(self._errors) / len(self._errors) + self.kd * derivative
-        self._errors.append(float(error))
+        self._errors.append(error)
         integral = sum(self._errors) / len(self._errors)
-        derivative = self._errors[-1] - self._errors[-2]
-        return self.kp * error + self.ki * integral + self.kd * derivative
+        return self.kp * error + self.ki * integral + self.kd * (error - previous)
 
 
 class WaypointController:
