@@ -60,14 +60,9 @@ TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
 def _train(args: argparse.Namespace) -> int:
     if args.kind != "teacher":
         raise ValueError(f"cat-gym train {args.kind} is not implemented yet; implemented: teacher")
-    from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
+    from cat_gym.training.teacher import train_teacher
 
-    overrides = json.loads(args.model) if args.model else None
-    if overrides is not None and not isinstance(overrides, dict):
-        raise ValueError(f"--model must be a JSON object of teacher settings, got {args.model!r}")
-    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
-    cfg = TeacherTrainConfig(**settings, model_overrides=overrides)
-    summary = train_teacher(cfg)
+    summary = train_teacher(train_config(args))
     print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
                       "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
     print(f"best checkpoint: {args.out}/best.pt")
@@ -181,6 +176,18 @@ def train_setting_flags() -> dict[str, str]:
     names = {f.name for f in fields(TeacherTrainConfig)}
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     return {a.dest: a.option_strings[-1] for a in sub.choices["train"]._actions if a.option_strings and a.dest in names}
+
+
+def train_config(args: argparse.Namespace):
+    """The ``TeacherTrainConfig`` of parsed ``cat-gym train`` arguments: each flag given sets
+    its setting, the others keep the config's defaults; ``--model`` the model overrides."""
+    from cat_gym.training.teacher import TeacherTrainConfig
+
+    overrides = json.loads(args.model) if args.model else None
+    if overrides is not None and not isinstance(overrides, dict):
+        raise ValueError(f"--model must be a JSON object of teacher settings, got {args.model!r}")
+    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
+    return TeacherTrainConfig(**settings, model_overrides=overrides)
 
 
 def _cpus() -> int:

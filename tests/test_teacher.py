@@ -275,13 +275,13 @@ def test_training_command_repeats_the_settings_that_differ():
 def test_recorded_training_command_parses_back_to_the_same_settings():
     import shlex
 
-    from cat_gym.cli import build_parser, train_setting_flags
+    from cat_gym.cli import build_parser, train_config
     from cat_gym.training.teacher import train_command
 
-    cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3)
-    args = build_parser().parse_args(shlex.split(train_command(cfg))[1:])
-    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
-    assert TeacherTrainConfig(**settings).resolved().identity() == cfg.resolved().identity()
+    cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3,
+                             model_overrides={"base_width": 8})
+    parsed = train_config(build_parser().parse_args(shlex.split(train_command(cfg))[1:]))
+    assert parsed.resolved().identity() == cfg.resolved().identity()
 
 
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
