@@ -46,7 +46,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         if not isinstance(agent_kwargs, dict):
             raise ValueError(f"--agent-kwargs must be a JSON object of the agent's keyword arguments, got {args.agent_kwargs!r}")
         cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=out, workers=args.workers, seed=args.seed,
-                         checkpoint=args.checkpoint, routes=routes, agent_kwargs=agent_kwargs)
+                         checkpoint=args.checkpoint, routes=routes, agent_kwargs=agent_kwargs, trace=args.trace)
         results = evaluate(cfg)
     print(make_table([results], "markdown"))
     print(f"results: {out}/results.json")
@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
     ev.add_argument("--agent-kwargs", default=None,
                     help='JSON keyword arguments of the agent, e.g. \'{"controller": {"aim_index": 2}}\' for the teacher')
+    ev.add_argument("--trace", action="store_true", help="write the context of each counted infraction (ego, other actor, last 3 s "
+                    "of speed, action and the agent's info) to trace.jsonl in --out")
     ev.add_argument("--open-loop", action="store_true", help="open loop on held-out scene logs (--data): ADE, FDE, collision rate")
     ev.add_argument("--data", default=None, help="scene logs of the open-loop evaluation")
     ev.add_argument("--stride", type=int, default=1, help="open loop: every stride-th tick of each log")

@@ -10,7 +10,9 @@ with the same arguments, an evaluation keeps every finished route and runs only
 the rest. A route whose agent or simulator raises is recorded with status
 ``failed`` (its route completion so far, DS 0, and the error) and the suite goes
 on. ``results.json`` (DESIGN section 6: agent, suite, repetitions, route records,
-summary) is rewritten atomically after each task.
+summary) is rewritten atomically after each task. With ``trace``, the context of each
+counted infraction goes to ``trace.jsonl`` (``cat_gym.benchmark.trace``), each route's
+entries just before its record.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ class EvalConfig:
     routes: list[int] | None = None
     """Only these positions of the suite (None: all)."""
     agent_kwargs: dict = field(default_factory=dict)
+    trace: bool = False
+    """Write the context of each counted infraction to ``trace.jsonl`` (not part of the
+    identity: the scores are the same with and without it)."""
 
     def identity(self) -> dict:
         """What must match for a resumed evaluation to continue this one."""
@@ -83,9 +88,12 @@ _ENV_CLASSES = {"none": "cat_gym.envs.urban:CatUrbanEnv", "teacher": "cat_gym.en
 class _Worker:
     """Holds one agent and one env per (observation, traffic) for the tasks of a process."""
 
-    def __init__(self, agent: str, checkpoint: str | None, agent_kwargs: dict):
+    def __init__(self, agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool = False):
+        from cat_gym.benchmark.trace import InfractionTrace
+
         self.agent = _make_agent(agent, checkpoint, agent_kwargs)
         self.envs: dict[tuple, Any] = {}
+        self.trace = InfractionTrace() if trace else None
 
     def env_for(self, spec: RouteSpec):
         import importlib
@@ -100,20 +108,27 @@ class _Worker:
     def run(self, spec: RouteSpec, repetition: int, seed: int) -> dict:
         t0 = time.perf_counter()
         env = None
+        traced: list[dict] = []
         try:
             env = self.env_for(spec)
             route = spec.build_route()
             obs, info = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
             self.agent.reset(env)
+            if self.trace is not None:
+                self.trace.reset()
             record = None
             while record is None:
                 action = self.agent.act(env, obs)
                 obs, _, terminated, truncated, info = env.step(action)
+                if self.trace is not None:
+                    traced += self.trace.after_step(env, action, getattr(self.agent, "info", None))
                 if terminated or truncated:
                     record = info.get("score") or env.score_record("failed")
             record = dict(record)
         except Exception as exc:  # a crash of the agent or the simulator is that route's failure
             record = _failed_record(spec, env, exc)
+        if self.trace is not None:
+            record["trace"] = traced
         record.update(route=spec.name, town=spec.town, weather=spec.weather, repetition=int(repetition), suite_index=spec.index, seed=int(seed))
         record["wall_s"] = round(time.perf_counter() - t0, 3)
         return record
@@ -136,11 +151,11 @@ def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
 _WORKER: _Worker | None = None
 
 
-def _init_worker(agent: str, checkpoint: str | None, agent_kwargs: dict) -> None:
+def _init_worker(agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool = False) -> None:
     global _WORKER
     import cat_gym  # noqa: F401  (registers the ids in a fresh process)
 
-    _WORKER = _Worker(agent, checkpoint, agent_kwargs)
+    _WORKER = _Worker(agent, checkpoint, agent_kwargs, trace)
 
 
 def _run_task(task: tuple[RouteSpec, int, int]) -> dict:
@@ -186,7 +201,8 @@ def eval_command(cfg: EvalConfig) -> str:
     return (f"cat-gym evaluate --agent {cfg.agent} --suite {cfg.suite} --repetitions {cfg.repetitions} --seed {cfg.seed}"
             + (f" --routes {','.join(str(i) for i in cfg.routes)}" if cfg.routes else "")
             + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "")
-            + (f" --agent-kwargs {shlex.quote(json.dumps(cfg.agent_kwargs))}" if cfg.agent_kwargs else "") + f" --out {cfg.out}")
+            + (f" --agent-kwargs {shlex.quote(json.dumps(cfg.agent_kwargs))}" if cfg.agent_kwargs else "")
+            + (" --trace" if cfg.trace else "") + f" --out {cfg.out}")
 
 
 def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
@@ -219,6 +235,13 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
     bar = tqdm(total=len(wanted), initial=len(wanted) - len(todo), desc=f"{cfg.agent} on {cfg.suite}", unit="route", disable=not progress)
 
     def finish(record: dict) -> None:
+        traced = record.pop("trace", None)
+        if traced is not None:
+            from cat_gym.benchmark.trace import TRACE
+
+            with (out / TRACE).open("a") as f:
+                for entry in traced:
+                    f.write(json.dumps({"route": record["route"], "repetition": record["repetition"], **entry}) + "\n")
         with records_path.open("a") as f:
             f.write(json.dumps(record) + "\n")
             f.flush()
@@ -230,12 +253,12 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
 
     if todo:
         if cfg.workers == 1:
-            _init_worker(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)
+            _init_worker(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace)
             for task in todo:
                 finish(_run_task(task))
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init_worker, initargs=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)) as pool:
+            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init_worker, initargs=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace)) as pool:
                 for record in pool.imap_unordered(_run_task, todo):
                     finish(record)
     bar.close()
