@@ -100,7 +100,9 @@ class WaypointController:
         self._stopped_s = 0.0
         self._creep_left_s = 0.0
 
-    def control(self, waypoints: np.ndarray, speed_mps: float) -> np.ndarray:
+    def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False) -> np.ndarray:
+        """``brake``: the agent's own wish to stop (a brake classifier): full brake whatever the
+        waypoints say, except while creeping (the creep rule still frees a car that stands too long)."""
         wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
         if wp.shape[0] < 2 or not np.isfinite(wp).all():
             raise ValueError(f"waypoints must be a finite (N >= 2, 2) array, got shape {np.shape(waypoints)}")
@@ -117,7 +119,7 @@ class WaypointController:
         if self._creep_left_s > 0.0:
             self._creep_left_s -= self.dt_s
             desired = max(desired, self.creep_speed_mps)
-        brake = desired < self.brake_step_m / WAYPOINT_SPACING_S and self._creep_left_s <= 0.0
+        brake = (bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0
         aim = wp[min(self.aim_index, len(wp) - 1)]
         if np.hypot(*aim) < self.min_aim_m:  # a short plan: aim at its end
             aim = wp[-1]

@@ -26,6 +26,12 @@ input channels changes):
    student can be distilled on all six branches.
 4. A command-prediction head on the fused feature (logits of the six commands;
    CaT applies a sigmoid and trains it with binary cross-entropy).
+5. A brake classifier (``brake_head``; CaT's student has one, REFERENCE.md): a small
+   MLP on the pooled BEV vector alone, not on the fused feature, so that it cannot
+   answer "brake" from the ego speed (a standing car stays standing). Trained on
+   whether the expert's target speed is zero (``policies.losses.brake_labels``); the
+   agent brakes when it says so, whatever the waypoints say. Checkpoints made before
+   it existed load without it (``LEGACY_MODEL_SETTINGS``).
 
 Feature maps (``Teacher.feature_shapes``), channels x height x width:
 
@@ -64,9 +70,9 @@ SPEED_SCALE_MPS = 10.0
 
 TEACHER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"base_width": 64, "stem_pool": True, "hidden_dim": 512, "speed_dim": 128, "goal_dim": 64, "command_dim": 32,
-              "cast_hidden": 64, "refine_iterations": 5},
+              "cast_hidden": 64, "refine_iterations": 5, "brake_head": True},
     "cpu": {"base_width": 16, "stem_pool": True, "hidden_dim": 128, "speed_dim": 32, "goal_dim": 32, "command_dim": 16,
-            "cast_hidden": 64, "refine_iterations": 3},
+            "cast_hidden": 64, "refine_iterations": 3, "brake_head": True},
 }
 """Model widths per size preset (the observation sizes are ``cat_gym.presets.PRESETS``).
 ``paper`` is CaT's ResNet-18 (64 base channels, a 512-d stage 4) with CaT's 64-unit
@@ -104,6 +110,8 @@ class TeacherConfig:
     """Hidden size of the first-pass GRUs."""
     refine_iterations: int = 3
     """Refinement passes (each applies the branch's refinement GRU once more)."""
+    brake_head: bool = True
+    """A brake classifier on the pooled BEV vector (module docstring, item 5)."""
 
     def __post_init__(self):
         if self.preset not in PRESETS:
@@ -118,8 +126,9 @@ class TeacherConfig:
             raise ValueError(f"bev_size={self.bev_size!r} is invalid: expected at least 32 px")
         if not isinstance(self.pixels_per_meter, (int, float)) or isinstance(self.pixels_per_meter, bool) or not self.pixels_per_meter > 0:
             raise ValueError(f"pixels_per_meter={self.pixels_per_meter!r} is invalid: expected a number > 0")
-        if type(self.stem_pool) is not bool:
-            raise ValueError(f"stem_pool={self.stem_pool!r} is invalid: expected True or False")
+        for name in ("stem_pool", "brake_head"):
+            if type(getattr(self, name)) is not bool:
+                raise ValueError(f"{name}={getattr(self, name)!r} is invalid: expected True or False")
 
     @classmethod
     def from_preset(cls, preset: str = "cpu", bev_channels: str = "full", **overrides: Any) -> TeacherConfig:
@@ -138,12 +147,13 @@ class TeacherConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TeacherConfig:
-        """Inverse of ``as_dict`` (a checkpoint's ``model_config``); ValueError names unknown keys."""
+        """Inverse of ``as_dict`` (a checkpoint's ``model_config``, with the settings it
+        predates from ``LEGACY_MODEL_SETTINGS``); ValueError names unknown keys."""
         valid = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - valid)
         if unknown:
             raise ValueError(f"unknown teacher setting(s) {', '.join(unknown)} in the checkpoint; valid: {', '.join(sorted(valid))}")
-        return cls(**values)
+        return cls(**{**LEGACY_MODEL_SETTINGS, **values})
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -159,6 +169,10 @@ class TeacherConfig:
     def dataset_settings(self) -> dict[str, Any]:
         """``SceneLogDataset`` keyword arguments that render this model's ``bev``."""
         return {"observation": "teacher", "preset": self.preset, **self.env_settings()}
+
+
+LEGACY_MODEL_SETTINGS: dict[str, Any] = {"brake_head": False}
+"""What models made before a setting existed had: their checkpoints' ``model_config`` lacks it."""
 
 
 class GroupedGRU(nn.Module):
@@ -270,6 +284,8 @@ class Teacher(nn.Module):
     * ``first_pass``: (B, 6, 10, 2) each branch's first pass;
     * ``refinements``: (R, B, 6, 10, 2) every refinement pass (R = ``refine_iterations``);
     * ``command_logits``: (B, 6) command prediction (sigmoid gives probabilities);
+    * ``brake_logit``: (B,) the brake classifier (sigmoid: probability that the expert
+      would brake); only with ``brake_head``;
     * ``features``: [stage 2, stage 3, stage 4] BEV feature maps for distillation,
       shapes ``feature_shapes()`` (the table of the module docstring);
     * ``embedding``: (B, hidden_dim) the fused feature.
@@ -287,6 +303,8 @@ class Teacher(nn.Module):
         self.fuse = nn.Sequential(nn.Linear(bev_dim + cfg.speed_dim + cfg.goal_dim, cfg.hidden_dim), nn.ReLU(inplace=True))
         self.head = WaypointHead(cfg)
         self.command_head = nn.Linear(cfg.hidden_dim, NUM_COMMANDS)
+        self.brake_mlp = (nn.Sequential(nn.Linear(bev_dim, cfg.hidden_dim), nn.ReLU(inplace=True), nn.Linear(cfg.hidden_dim, 1))
+                          if cfg.brake_head else None)
 
     def feature_shapes(self) -> list[tuple[int, int, int]]:
         """(C, H, W) of the three feature maps ``forward`` returns, for this config's BEV size."""
@@ -324,8 +342,11 @@ class Teacher(nn.Module):
         pooled = stages[-1].mean(dim=(2, 3))
         feature = self.fuse(torch.cat([pooled, self.speed_mlp(speed / SPEED_SCALE_MPS), self.goal_mlp(goal / POSITION_SCALE_M)], dim=1))
         first, refinements = self.head(feature, goal)
-        return {"waypoints": refinements[-1], "first_pass": first, "refinements": refinements,
-                "command_logits": self.command_head(feature), "features": stages[1:], "embedding": feature}
+        out = {"waypoints": refinements[-1], "first_pass": first, "refinements": refinements,
+               "command_logits": self.command_head(feature), "features": stages[1:], "embedding": feature}
+        if self.brake_mlp is not None:
+            out["brake_logit"] = self.brake_mlp(pooled).squeeze(1)
+        return out
 
 
 def select_command(per_command: torch.Tensor, command: torch.Tensor) -> torch.Tensor:

@@ -45,15 +45,20 @@ class TeacherAgent:
         threads: torch threads of this process (0 keeps torch's default). One sample
             per tick gains nothing from more, and evaluation runs one worker per core.
         controller: keyword arguments of ``WaypointController``.
+        brake_threshold: with a brake classifier (``TeacherConfig.brake_head``), the agent
+            brakes when its probability is above this (whatever the waypoints say);
+            None or above 1 ignores the classifier.
 
-    After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2) and the
-    command head's probabilities ``command_probs`` (6,).
+    After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2), the
+    command head's probabilities ``command_probs`` (6,) and, with a brake classifier,
+    ``brake_prob``.
     """
 
     name = "teacher"
     observation = "teacher"
 
-    def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None):
+    def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
+                 brake_threshold: float | None = 0.5):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -63,6 +68,10 @@ class TeacherAgent:
                                         "`cat-gym train teacher --data data/train --preset cpu --bev-channels full --out runs/teacher` "
                                         "and pass --checkpoint runs/teacher/best.pt (or copy that file to the path above)")
             raise FileNotFoundError(f"no teacher checkpoint at {path}")
+        if brake_threshold is not None and (isinstance(brake_threshold, bool) or not isinstance(brake_threshold, (int, float))
+                                            or not brake_threshold >= 0.0):
+            raise ValueError(f"brake_threshold={brake_threshold!r} is invalid: expected a probability >= 0 (or None to ignore the classifier)")
+        self.brake_threshold = None if brake_threshold is None else float(brake_threshold)
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = load_teacher(path)
@@ -98,4 +107,8 @@ class TeacherAgent:
         out = self.model(bev, speed, goal)
         waypoints = out["waypoints"][0, command].numpy().astype(np.float64)
         self.info = {"waypoints": waypoints, "command_probs": torch.sigmoid(out["command_logits"][0]).numpy()}
-        return self.controller.control(waypoints, float(speed[0, 0]))
+        brake = False
+        if "brake_logit" in out:
+            self.info["brake_prob"] = float(torch.sigmoid(out["brake_logit"][0]))
+            brake = self.brake_threshold is not None and self.info["brake_prob"] > self.brake_threshold
+        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake)

@@ -166,6 +166,16 @@ def test_waypoint_controller_does_not_steer_on_past_the_end_of_a_turn():
     assert steer[False] < 0.0 < steer[True]  # steer > 0 is right: the wound-up integral still steers left
 
 
+def test_waypoint_controller_brakes_when_told_except_while_creeping():
+    go = np.stack([np.arange(1, 11) * 1.0, np.zeros(10)], axis=1)  # 4 m/s
+    ctrl = WaypointController(creep_after_s=1.0, creep_for_s=0.5)
+    assert ctrl.control(go, speed_mps=2.0)[1] > 0.0
+    assert ctrl.control(go, speed_mps=2.0, brake=True)[1] == -1.0
+    ctrl.reset()
+    actions = [ctrl.control(go, speed_mps=0.0, brake=True)[1] for _ in range(20)]  # stands, told to brake
+    assert actions[0] == -1.0 and max(actions) > 0.0  # after 1 s standing it creeps anyway
+
+
 def test_pid_windowed_integral():
     pid = PID(1.0, 1.0, 0.0, window=4)
     outs = [pid.step(1.0) for _ in range(6)]

@@ -28,7 +28,7 @@ from cat_gym.data.dataset import SceneLogDataset
 from cat_gym.training.common import EpochSampler, atomic_torch_save, evenly_spaced, load_checkpoint, make_checkpoint
 from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
 from cat_gym.world.geometry import box_corners
-from policies.losses import teacher_bc_loss
+from policies.losses import brake_labels, teacher_bc_loss
 from policies.teacher import GroupedGRU, Teacher, TeacherConfig, select_command
 from policies.teacher_agent import TeacherAgent, load_teacher
 
@@ -78,6 +78,7 @@ def test_outputs_and_feature_maps_have_the_documented_shapes(preset):
     assert out["first_pass"].shape == (2, 6, 10, 2)
     assert out["refinements"].shape == (refine, 2, 6, 10, 2)
     assert torch.equal(out["refinements"][-1], out["waypoints"])
+    assert out["brake_logit"].shape == (2,)
     assert out["command_logits"].shape == (2, 6)
     assert out["embedding"].shape == (2, cfg.hidden_dim)
     assert [tuple(f.shape[1:]) for f in out["features"]] == FEATURE_SHAPES[preset] == model.feature_shapes()
@@ -137,14 +138,20 @@ def test_a_few_optimisation_steps_reduce_the_loss(logs):
     batch = torch.utils.data.default_collate([dataset[i] for i in range(0, len(dataset), len(dataset) // 16)][:16])
     model = Teacher(cfg)
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
+    assert 0.0 < float(brake_labels(batch["target_speed"]).mean()) < 1.0  # both classes in the batch
+    losses, brake = [], []
     for _ in range(15):
-        loss = teacher_bc_loss(model(batch["bev"], batch["speed"], batch["goal"]), batch["waypoints"], batch["command"])
+        loss = teacher_bc_loss(model(batch["bev"], batch["speed"], batch["goal"]), batch["waypoints"], batch["command"],
+                               target_speed=batch["target_speed"])
         optimizer.zero_grad()
         loss["total"].backward()
         optimizer.step()
         losses.append(loss["total"].item())
+        brake.append(loss["brake"].item())
     assert losses[-1] < 0.6 * losses[0], losses
+    assert brake[-1] < 0.9 * brake[0], brake
+    with pytest.raises(ValueError, match="target_speed"):
+        teacher_bc_loss(model(batch["bev"], batch["speed"], batch["goal"]), batch["waypoints"], batch["command"])
 
 
 def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
@@ -161,7 +168,7 @@ def test_checkpoint_round_trip_gives_identical_predictions(tmp_path):
     assert loaded.cfg == cfg and ckpt["kind"] == "teacher"
     with torch.no_grad():
         a, b = model(batch["bev"], batch["speed"], batch["goal"]), loaded(batch["bev"], batch["speed"], batch["goal"])
-    for key in ("waypoints", "first_pass", "command_logits"):
+    for key in ("waypoints", "first_pass", "command_logits", "brake_logit"):
         assert torch.equal(a[key], b[key]), key
     for fa, fb in zip(a["features"], b["features"]):
         assert torch.equal(fa, fb)
@@ -301,6 +308,8 @@ def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
     assert len(json.loads((out / "history.json").read_text())) == 2
     record = summary["history"][-1]
     assert record["samples_per_s"] > 0 and np.isfinite(record["val_ade_m"])
+    assert np.isfinite(record["train_brake"]) and 0.0 <= record["val_brake_accuracy"] <= 1.0
+    assert all(0.0 <= record[f"val_brake_{k}"] <= 1.0 for k in ("precision", "recall", "share"))
 
     resumed = train_teacher(TeacherTrainConfig(**{**cfg.__dict__, "epochs": 3}), progress=False)
     assert [r["epoch"] for r in resumed["history"]] == [1, 2, 3] and resumed["steps"] == 6
@@ -322,8 +331,9 @@ def test_speed_dropout_hides_the_speed_from_the_share_it_drops(logs, tmp_path):
     assert not torch.equal(speed_weights(0.0), initial)
 
 
-def _straight_ahead_checkpoint(path) -> str:
-    """A teacher whose every branch says: straight ahead, 1 m per 0.25 s (4 m/s), whatever it sees."""
+def _straight_ahead_checkpoint(path, brake: bool = False) -> str:
+    """A teacher whose every branch says: straight ahead, 1 m per 0.25 s (4 m/s), whatever it sees;
+    its brake classifier says ``brake`` (probability 1 or 0) whatever it sees."""
     cfg = TeacherConfig.from_preset("cpu", "full", **TINY)
     model = Teacher(cfg)
     with torch.no_grad():
@@ -332,7 +342,39 @@ def _straight_ahead_checkpoint(path) -> str:
         model.head.cast_out.bias[:, 0, 0] = 1.0
         model.head.refine_out.weight.zero_()
         model.head.refine_out.bias.zero_()
+        model.brake_mlp[-1].weight.zero_()
+        model.brake_mlp[-1].bias.fill_(20.0 if brake else -20.0)
     return str(atomic_torch_save(make_checkpoint("teacher", model, cfg.as_dict()), path))
+
+
+def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_path):
+    obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([2.0], np.float32)}
+    go = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "go.pt"))
+    assert go.act(None, obs)[1] > 0.0 and go.info["brake_prob"] < 0.01
+    stop_path = _straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True)
+    stop = TeacherAgent(checkpoint=stop_path)
+    assert stop.act(None, obs)[1] == -1.0 and stop.info["brake_prob"] > 0.99
+    np.testing.assert_allclose(stop.info["waypoints"][:, 0], np.arange(1.0, 11.0), atol=1e-5)  # the plan still says go
+    assert TeacherAgent(checkpoint=stop_path, brake_threshold=None).act(None, obs)[1] > 0.0  # the classifier ignored
+    with pytest.raises(ValueError, match="brake_threshold"):
+        TeacherAgent(checkpoint=stop_path, brake_threshold=-0.5)
+
+
+def test_checkpoints_made_before_the_brake_classifier_load_without_it(tmp_path):
+    cfg = TeacherConfig.from_preset("cpu", "full", **TINY, brake_head=False)
+    old = {k: v for k, v in cfg.as_dict().items() if k != "brake_head"}  # such checkpoints lack the key
+    assert TeacherConfig.from_dict(old) == cfg
+    model = Teacher(cfg)
+    path = atomic_torch_save(make_checkpoint("teacher", model, old), tmp_path / "old.pt")
+    agent = TeacherAgent(checkpoint=path)
+    assert agent.model.brake_mlp is None
+    obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([2.0], np.float32)}
+    agent.act(None, obs)
+    assert "brake_prob" not in agent.info
+    batch = _batch(cfg, 2)
+    out = model(batch["bev"], batch["speed"], batch["goal"])
+    assert "brake_logit" not in out
+    assert set(teacher_bc_loss(out, torch.zeros(2, 10, 2), batch["command"])) == {"total", "first_pass", "refine", "command"}
 
 
 def test_the_agent_drives_a_quick_route_end_to_end(tmp_path):

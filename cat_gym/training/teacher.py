@@ -8,8 +8,9 @@ schedule, then ``train_teacher``.
   Train and validation logs are split by route (``split_by_route``), or the
   validation logs come from their own folder (``val_data``).
 * Loss: ``policies.losses.teacher_bc_loss`` (L1 on the recorded command's branch,
-  first pass and every refinement, + 0.1 x command BCE). Adam, the learning rate
-  halved every ``lr_step_epochs``.
+  first pass and every refinement, + 0.1 x command BCE, + 0.5 x the brake
+  classifier's BCE against the expert's ``target_speed`` label). Adam, the learning
+  rate halved every ``lr_step_epochs``.
 * Each epoch: TensorBoard scalars (``losses/*``, ``charts/*``, ``eval/*``) under
   ``<out>/tensorboard``, the validation ADE / FDE of the recorded branch, then
   ``<out>/last.pt`` (everything needed to resume) and, when the validation ADE is
@@ -253,27 +254,38 @@ def _loader(dataset, batch_size: int, workers: int, sampler=None) -> DataLoader:
 
 @torch.no_grad()
 def validate(model, loader: DataLoader) -> dict[str, float]:
-    """Validation metrics of the recorded command's branch: the loss terms, ADE and FDE (metres), command accuracy."""
+    """Validation metrics of the recorded command's branch: the loss terms, ADE and FDE (metres),
+    command accuracy; with a brake classifier its accuracy, precision and recall (at probability 0.5)
+    and the share of samples where the expert brakes."""
     from cat_gym.benchmark.open_loop import displacement_errors
-    from policies.losses import teacher_bc_loss
+    from policies.losses import brake_labels, teacher_bc_loss
     from policies.teacher import select_command
 
     model.eval()
     sums: dict[str, float] = {}
+    brake_counts = np.zeros(3)  # true positives, predicted positives, actual positives
     count = 0
     for batch in loader:
         out = model(batch["bev"], batch["speed"], batch["goal"])
-        losses = teacher_bc_loss(out, batch["waypoints"], batch["command"])
+        losses = teacher_bc_loss(out, batch["waypoints"], batch["command"], target_speed=batch.get("target_speed"))
         ade, fde = displacement_errors(select_command(out["waypoints"], batch["command"]), batch["waypoints"])
         n = int(batch["command"].shape[0])
         values = {f"loss_{k}": float(v) * n for k, v in losses.items()}
         values.update(ade_m=float(ade.sum()), fde_m=float(fde.sum()),
                       command_accuracy=float((out["command_logits"].argmax(1) == batch["command"]).sum()))
+        if "brake_logit" in out:
+            said, meant = out["brake_logit"] > 0.0, brake_labels(batch["target_speed"]) > 0.5
+            values["brake_accuracy"] = float((said == meant).sum())
+            brake_counts += [float((said & meant).sum()), float(said.sum()), float(meant.sum())]
         for key, value in values.items():
             sums[key] = sums.get(key, 0.0) + value
         count += n
     model.train()
-    return {key: value / max(count, 1) for key, value in sums.items()}
+    metrics = {key: value / max(count, 1) for key, value in sums.items()}
+    if "brake_accuracy" in metrics:
+        tp, said, meant = (float(c) for c in brake_counts)  # plain floats: checkpoints are read with weights_only=True
+        metrics.update(brake_precision=tp / max(said, 1.0), brake_recall=tp / max(meant, 1.0), brake_share=meant / max(count, 1))
+    return metrics
 
 
 def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, Any]:
@@ -292,6 +304,12 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
     if len(train_set) == 0 or len(val_full) == 0:
         raise ValueError(f"no usable sample: the training logs hold {len(train_set)} and the validation logs {len(val_full)} ticks "
                          "with a logged 2.5 s future")
+    if model_cfg.brake_head:
+        for name, dataset in (("training", train_set), ("validation", val_full)):
+            if "target_speed" not in dataset.label_names:
+                raise ValueError(f"the {name} logs carry no target_speed label (extra labels: {list(dataset.label_names) or 'none'}), which "
+                                 "the brake classifier learns from: collect them with the expert (`cat-gym collect`), or train without "
+                                 """the classifier: --model '{"brake_head": false}'""")
     val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples, cfg.sample_chunk))
     stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
     kept = _thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
@@ -338,7 +356,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
         for epoch in range(start_epoch, cfg.epochs):
             sampler.set_epoch(epoch)
             lr = optimizer.param_groups[0]["lr"]
-            sums = {"total": 0.0, "first_pass": 0.0, "refine": 0.0, "command": 0.0}
+            sums = {"total": 0.0, "first_pass": 0.0, "refine": 0.0, "command": 0.0, **({"brake": 0.0} if model_cfg.brake_head else {})}
             seen, wait_s = 0, 0.0
             t_epoch = t_log = time.perf_counter()
             seen_log = 0
@@ -351,7 +369,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
                 if cfg.speed_dropout > 0.0:
                     speed = speed.masked_fill(torch.rand(speed.shape[0], 1, generator=dropout) < cfg.speed_dropout, 0.0)
                 output = model(batch["bev"], speed, batch["goal"])
-                losses = teacher_bc_loss(output, batch["waypoints"], batch["command"])
+                losses = teacher_bc_loss(output, batch["waypoints"], batch["command"], target_speed=batch.get("target_speed"))
                 optimizer.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 optimizer.step()
