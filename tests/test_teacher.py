@@ -285,10 +285,14 @@ def test_recorded_training_command_parses_back_to_the_same_settings():
     from cat_gym.cli import build_parser, train_config
     from cat_gym.training.teacher import train_command
 
+    from cat_gym.cli import train_setting_flags
+
     cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3,
-                             model_overrides={"base_width": 8})
+                             pose_lateral_m=2.5, pose_yaw_deg=15.0, model_overrides={"base_width": 8})
     parsed = train_config(build_parser().parse_args(shlex.split(train_command(cfg))[1:]))
     assert parsed.resolved().identity() == cfg.resolved().identity()
+    # every setting that tells runs apart can be given on the command line (--model: the overrides)
+    assert set(cfg.identity()) - set(train_setting_flags()) == {"model_overrides"}
 
 
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
