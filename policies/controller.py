@@ -13,9 +13,9 @@ integral the memory of a turn kept steering after the turn had ended, and the te
 came out of right turns onto the kerb side, into the parked cars (33 of the 173
 collisions of ``results/teacher_windup/longest6.json`` were with the layout), and out of
 left turns into the oncoming lane. Chosen on every other route of ``town0205`` (20
-routes, the shipped teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1,
+routes, the third teacher; ``results/controller_town0205.md``): DS 55.6 -> 63.1,
 layout collisions 6 -> 0. On ``longest6`` it cut the layout collisions from 33 to 10
-but did not raise DS (13.8 against 19.7, ``results/teacher_cpu_full.md``). Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
+but did not raise DS (13.8 against 19.7, ``results/teacher_v3/README.md``). Speed PID 5.0 / 0.5 / 1.0 with a 40-step integral window, throttle at most
 0.8, speed at most 35 km/h, desired speed = mean waypoint step / 0.25 s, brake when
 the mean step is under 0.2 m, and a creep rule after a long stop. The aim waypoint is
 the fourth; when it is closer than ``min_aim_m`` (1 m) the last one is aimed at instead

@@ -119,10 +119,12 @@ class TeacherTrainConfig:
     pose_fraction: float = 0.5
     """Share of the moving training samples seen from a displaced ego pose with labels
     that lead back to the logged path (``PoseAugmented``); 0 turns the augmentation off."""
-    pose_lateral_m: float = 1.0
-    """Largest sideways displacement (uniform in +-this)."""
-    pose_yaw_deg: float = 10.0
-    """Largest heading displacement (uniform in +-this)."""
+    pose_lateral_m: float = 2.5
+    """Largest sideways displacement (uniform in +-this). 1.0 before 2026-12-14: teachers
+    trained so drifted 2-3.6 m into the oncoming lane, further off than any training
+    pose, and drove on there (results/teacher_v5_brake/)."""
+    pose_yaw_deg: float = 15.0
+    """Largest heading displacement (uniform in +-this; 10 before 2026-12-14)."""
     speed_dropout: float = 0.5
     """Share of the training samples whose speed input reads 0. A teacher fed the true speed
     leaned on it: on the same BEV its waypoints stepped 0.02-0.11 m from standstill and
