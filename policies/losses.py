@@ -23,7 +23,8 @@ COMMAND_LOSS_WEIGHT = 0.1
 
 
 BRAKE_LOSS_WEIGHT = 0.5
-"""Weight of the brake classifier's BCE (about the size of the waypoint L1 terms early in training)."""
+"""Weight of the brake classifier's BCE, set by hand and not tuned (at the start the BCE is about 0.7,
+each waypoint L1 term about 2 m)."""
 BRAKE_TARGET_MPS = 0.1
 """The expert brakes (label 1) when its target speed is below this. Its target is 0 exactly
 when it stops for a light, a junction, a vehicle or a pedestrian, and 0.5 m/s or more otherwise."""

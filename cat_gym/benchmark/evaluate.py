@@ -12,7 +12,8 @@ the rest. A route whose agent or simulator raises is recorded with status
 on. ``results.json`` (DESIGN section 6: agent, suite, repetitions, route records,
 summary) is rewritten atomically after each task. With ``trace``, the context of each
 counted infraction goes to ``trace.jsonl`` (``cat_gym.benchmark.trace``), each route's
-entries just before its record.
+entries just before its record (a kill between the two repeats that route's entries
+when the evaluation resumes).
 """
 
 from __future__ import annotations
