@@ -71,6 +71,14 @@ class PID:
         return self.kp * error + self.ki * integral + self.kd * (error - previous)
 
 
+def plan_speed_mps(waypoints: np.ndarray) -> float:
+    """The speed a plan asks for: the mean distance between consecutive waypoints (the first
+    from the ego at the origin) over their 0.25 s spacing."""
+    wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+    steps = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), wp]), axis=0), axis=1)
+    return float(steps.mean()) / WAYPOINT_SPACING_S
+
+
 class WaypointController:
     """Waypoints (10, 2) in the ego frame and the ego speed -> ``[steer, acceleration]``."""
 
@@ -106,9 +114,7 @@ class WaypointController:
         wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
         if wp.shape[0] < 2 or not np.isfinite(wp).all():
             raise ValueError(f"waypoints must be a finite (N >= 2, 2) array, got shape {np.shape(waypoints)}")
-        steps = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), wp]), axis=0), axis=1)
-        mean_step = float(steps.mean())
-        desired = min(mean_step / WAYPOINT_SPACING_S, self.max_speed_mps)
+        desired = min(plan_speed_mps(wp), self.max_speed_mps)
         # creep: after a long stop with waypoints that barely move, roll forward a little
         if speed_mps < 0.1:
             self._stopped_s += self.dt_s

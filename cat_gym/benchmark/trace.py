@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from cat_gym.world.geometry import wrap_angle
-from policies.controller import WAYPOINT_SPACING_S
+from cat_gym.world.geometry import world_to_ego, wrap_angle
+from policies.controller import plan_speed_mps
 
 TRACE = "trace.jsonl"
 TRACED_KINDS = ("pedestrian", "vehicle", "layout", "red_light", "route_deviation", "timeout", "blocked")
@@ -46,9 +46,7 @@ def _agent_scalars(info: Any) -> dict[str, float]:
             out[key] = round(float(value), 4)
     waypoints = info.get("waypoints")
     if waypoints is not None:
-        wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
-        steps = np.linalg.norm(np.diff(np.vstack([np.zeros((1, 2)), wp]), axis=0), axis=1)
-        out["plan_mps"] = round(float(steps.mean() / WAYPOINT_SPACING_S), 3)
+        out["plan_mps"] = round(plan_speed_mps(waypoints), 3)
     return out
 
 
@@ -95,14 +93,12 @@ class InfractionTrace:
 def _actor(world, actor_id: int) -> dict[str, Any] | None:
     """The actor ``actor_id`` in the ego frame, or None when it is not found."""
     x, y, yaw = (float(v) for v in world.ego[:3])
-    c, s = math.cos(yaw), math.sin(yaw)
     for kind, group in (("vehicle", world.traffic), ("pedestrian", world.pedestrians)):
         where = np.flatnonzero(group.id == actor_id)
         if where.size:
             i = int(where[0])
-            px, py, pyaw = (float(v) for v in group.pose[i, :3])
-            dx, dy = px - x, py - y
+            ex, ey = world_to_ego(group.pose[i, :2], x, y, yaw)
             speed = group.speed[i] if kind == "vehicle" else group.current_speed()[i]
-            return {"kind": kind, "id": actor_id, "x_m": round(c * dx + s * dy, 2), "y_m": round(-s * dx + c * dy, 2),
-                    "heading_deg": round(math.degrees(wrap_angle(pyaw - yaw)), 1), "speed": round(float(speed), 3)}
+            return {"kind": kind, "id": actor_id, "x_m": round(float(ex), 2), "y_m": round(float(ey), 2),
+                    "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
     return None
