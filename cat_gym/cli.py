@@ -41,7 +41,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         if args.data is not None:
             raise ValueError("--data is for --open-loop evaluation; a closed-loop evaluation drives the routes of --suite")
         out = args.out or "runs/evaluate"
-        routes = _parse_routes(args.routes)
+        routes = parse_routes(args.routes)
         agent_kwargs = json.loads(args.agent_kwargs) if args.agent_kwargs else {}
         if not isinstance(agent_kwargs, dict):
             raise ValueError(f"--agent-kwargs must be a JSON object of the agent's keyword arguments, got {args.agent_kwargs!r}")
@@ -69,7 +69,8 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_routes(text: str | None) -> list[int] | None:
+def parse_routes(text: str | None) -> list[int] | None:
+    """Suite positions from ``--routes`` text (``0,3,5:9``; ``a:b`` is a to b-1); None for none given."""
     if not text:
         return None
     routes: list[int] = []
@@ -86,7 +87,7 @@ def _collect(args: argparse.Namespace) -> int:
     from cat_gym.data.collect import CollectConfig, collect
 
     summary = collect(CollectConfig(suite=args.suite, out=args.out, workers=args.workers, agent=args.agent, seed=args.seed,
-                                    weather_every=args.weather_every, routes=_parse_routes(args.routes)))
+                                    weather_every=args.weather_every, routes=parse_routes(args.routes)))
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
     return 1 if summary["errors"] else 0
 
@@ -152,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--pose-fraction", type=float, default=None, help="share of moving samples seen from a displaced pose (default 0.5; 0: off)")
     tr.add_argument("--pose-lateral-m", type=float, default=None, help="largest sideways displacement of those poses, metres (default 2.5)")
     tr.add_argument("--pose-yaw-deg", type=float, default=None, help="largest heading displacement of those poses, degrees (default 15)")
+    tr.add_argument("--pose-lead-back", type=int, default=None, help="the labels of those poses are back on the logged path at this waypoint (default 4; 10: the last)")
     tr.add_argument("--speed-dropout", type=float, default=None, help="share of training samples whose speed input reads 0 (default 0.5)")
     tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")
     tr.add_argument("--threads", type=int, default=None, help="torch threads of the trainer (cpu 1; 0: torch's default)")

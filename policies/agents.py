@@ -29,12 +29,15 @@ class Agent(Protocol):
 
 AGENTS: dict[str, str] = {
     "expert": "policies.expert:Expert",
+    "expert_plan": "policies.expert_plan:ExpertPlan",
     "route_follower": "policies.route_follower:RouteFollower",
     "corner_cutter": "policies.route_follower:corner_cutter",
     "lane_keeper": "policies.route_follower:LaneKeeper",
     "teacher": "policies.teacher_agent:TeacherAgent",
 }
-"""Agents by name; ``route_follower`` is the naive constant-speed lane follower,
+"""Agents by name; ``expert_plan`` the expert's decisions turned into route waypoints and
+driven through the shared ``WaypointController`` (what a waypoint agent with the expert's
+plans scores); ``route_follower`` is the naive constant-speed lane follower,
 ``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``lane_keeper`` one
 that follows its lane instead of the route (and so deviates from it), ``teacher``
 the trained privileged teacher (``checkpoint``: its ``best.pt``; default the shipped one)."""

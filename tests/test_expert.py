@@ -252,3 +252,27 @@ def test_lane_keeper_deviates_from_a_route_that_turns_off_its_lane():
     info = drive(env, agent, max_ticks=3000)
     assert info["score"]["status"] == "route_deviation"
     assert any(i["kind"] == "route_deviation" for i in info["infractions"])
+
+
+def test_plan_distances_speed_up_and_slow_down_towards_the_target():
+    from policies.expert_plan import plan_distances_m
+
+    up = plan_distances_m(0.0, 8.0, accel_mps2=2.0)
+    np.testing.assert_allclose(up, 0.5 * 2.0 * (0.25 * np.arange(1, 11)) ** 2)  # 2.5 s at 2 m/s^2 stays under 8 m/s
+    held = plan_distances_m(5.0, 5.0)
+    np.testing.assert_allclose(np.diff(np.concatenate([[0.0], held])), 1.25)
+    down = plan_distances_m(8.0, 0.0, decel_mps2=4.0)
+    assert np.all(np.diff(down) >= 0.0)
+    assert down[-1] == pytest.approx(8.0)  # stopped after 2 s: 8 m
+
+
+def test_expert_plan_drives_the_experts_decisions_through_the_waypoint_controller():
+    env = CatUrbanEnv(town="Town02", traffic="regular")
+    env.reset(seed=0, options={"route": 0})
+    agent = load_agent("expert_plan")
+    agent.reset(env)
+    braked = []
+    info = drive(env, agent, each=lambda e, a: braked.append(a.info["brake"]))
+    score = info["score"]
+    assert score["status"] == "completed" and score["rc"] == 100.0 and score["ds"] == 100.0
+    assert 0 < sum(braked) < len(braked)  # it stopped somewhere, for the expert's reasons
