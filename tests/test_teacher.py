@@ -205,6 +205,14 @@ def test_a_displaced_pose_shifts_the_view_and_labels_that_lead_back(logs):
     fade = 1.0 - np.arange(1, 11) / 10.0
     np.testing.assert_allclose(left["waypoints"][:, 1], base["waypoints"][:, 1] - 1.0 + fade, atol=1e-4)
     np.testing.assert_allclose(left["waypoints"][:, 0], base["waypoints"][:, 0], atol=1e-4)
+    # back on the logged path at waypoint 4 (the training default) and on it after
+    quick = ds.sample(0, t, pose_offset=(1.0, 0.0), lead_back=4)
+    fade = np.maximum(1.0 - np.arange(1, 11) / 4.0, 0.0)
+    np.testing.assert_allclose(quick["waypoints"][:, 1], base["waypoints"][:, 1] - 1.0 + fade, atol=1e-4)
+    np.testing.assert_array_equal(quick["bev"], left["bev"])
+    for bad in (0, 11, 2.5, True):
+        with pytest.raises(ValueError, match="lead_back"):
+            ds.sample(0, t, pose_offset=(1.0, 0.0), lead_back=bad)
     # the route channel moves right in the image by 1 m (2.5 px at the cpu preset's 2.5 px/m)
     rows = slice(50, 70)
     shift = np.nonzero(left["bev"][1][rows])[1].mean() - np.nonzero(base["bev"][1][rows])[1].mean()
@@ -277,6 +285,9 @@ def test_training_command_repeats_the_settings_that_differ():
     assert changed == ("cat-gym train teacher --data d --preset cpu --bev-channels basic --out o --epochs 5 --samples-per-epoch 0 "
                        "--turn-repeat 1 --model '{\"base_width\": 8}'")
     assert "--epochs" not in train_command(TeacherTrainConfig(preset="paper", epochs=80))
+    for bad in (0, 11, 4.0):
+        with pytest.raises(ValueError, match="pose_lead_back"):
+            TeacherTrainConfig(data="d", out="o", pose_lead_back=bad).resolved()
 
 
 def test_recorded_training_command_parses_back_to_the_same_settings():
@@ -288,7 +299,8 @@ def test_recorded_training_command_parses_back_to_the_same_settings():
     from cat_gym.cli import train_setting_flags
 
     cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3,
-                             pose_lateral_m=2.5, pose_yaw_deg=15.0, model_overrides={"base_width": 8})
+                             pose_lateral_m=2.5, pose_yaw_deg=15.0, pose_lead_back=10, model_overrides={"base_width": 8})
+    assert "--pose-lead-back 10" in train_command(cfg)
     parsed = train_config(build_parser().parse_args(shlex.split(train_command(cfg))[1:]))
     assert parsed.resolved().identity() == cfg.resolved().identity()
     # every setting that tells runs apart can be given on the command line (--model: the overrides)

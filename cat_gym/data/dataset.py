@@ -219,15 +219,15 @@ class SceneLogDataset(Dataset):
             self._cameras[town] = CameraRenderer(load_town(town), size=self.camera_size, rig=self.camera_rig)
         return self._cameras[town]
 
-    def sample(self, log_index: int, t: int, pose_offset: tuple[float, float] | None = None) -> dict[str, Any]:
+    def sample(self, log_index: int, t: int, pose_offset: tuple[float, float] | None = None, lead_back: int | None = None) -> dict[str, Any]:
         """Tick ``t`` of log ``log_index`` as numpy arrays (the observation exactly as the env's, then the labels).
 
         ``pose_offset`` ``(lateral_m, yaw_rad)``: the tick seen by an ego displaced that
         far to its left (negative: right) and turned that much counter-clockwise, the
         augmentation that shows recoveries a lane-centred expert never drove. The
         observation is rendered from the displaced pose, ``goal`` is the same world
-        point in its frame, and ``waypoints`` lead back onto the logged path
-        (``SceneLog.waypoints(from_pose=...)``).
+        point in its frame, and ``waypoints`` lead back onto the logged path, reaching it
+        at waypoint ``lead_back`` (None: the last; ``SceneLog.waypoints(from_pose=...)``).
         """
         log = self.log(log_index)
         history = log.history(t)
@@ -255,7 +255,7 @@ class SceneLogDataset(Dataset):
             out["goal"] = world_to_ego(world, *pose)[0].astype(np.float32)
         out["command"] = log.command(t)
         out["speed"] = log.speed(t)
-        out["waypoints"] = log.waypoints(t, from_pose=pose)
+        out["waypoints"] = log.waypoints(t, from_pose=pose, lead_back=lead_back)
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
         out["control"] = log.control(t)
@@ -322,16 +322,16 @@ class PoseAugmented(Dataset):
     come back from beside it, so a cloned driver that drifts keeps drifting. Here a
     ``fraction`` of the samples whose ego moves at ``min_speed_mps`` or more are
     rendered from a pose shifted sideways by up to ``lateral_m`` and turned by up to
-    ``yaw_deg`` (uniform), with labels that lead back onto the logged path
-    (``SceneLogDataset.sample(pose_offset=...)``; ChauffeurNet's perturbations, LBC's
-    BEV shifts). A standing ego is never displaced: it cannot move sideways.
+    ``yaw_deg`` (uniform), with labels that lead back onto the logged path, reaching it
+    at waypoint ``lead_back`` (``SceneLogDataset.sample(pose_offset=...)``; ChauffeurNet's
+    perturbations, LBC's BEV shifts). A standing ego is never displaced: it cannot move sideways.
 
     The draws come from a generator per process seeded from ``seed`` and torch's seed
     of that process (a ``DataLoader`` worker's differs per worker and epoch-iterator).
     """
 
     def __init__(self, base: SceneLogDataset, indices: Sequence[int] | None = None, fraction: float = 0.5, lateral_m: float = 1.0,
-                 yaw_deg: float = 10.0, min_speed_mps: float = 1.0, seed: int = 0):
+                 yaw_deg: float = 10.0, min_speed_mps: float = 1.0, seed: int = 0, lead_back: int | None = None):
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"fraction must be in [0, 1], got {fraction!r}")
         if lateral_m < 0 or yaw_deg < 0:
@@ -339,7 +339,7 @@ class PoseAugmented(Dataset):
         self.base = base
         self.indices = np.arange(len(base)) if indices is None else np.asarray(indices, dtype=np.int64)
         self.fraction, self.lateral_m, self.yaw_rad = float(fraction), float(lateral_m), math.radians(float(yaw_deg))
-        self.min_speed_mps, self.seed = float(min_speed_mps), int(seed)
+        self.min_speed_mps, self.seed, self.lead_back = float(min_speed_mps), int(seed), lead_back
         self._rng, self._rng_key = None, None
 
     def __len__(self) -> int:
@@ -360,4 +360,4 @@ class PoseAugmented(Dataset):
             moving = float(self.base.log(log_index).speed(t)[0]) >= self.min_speed_mps
             if moving and draw[0] < self.fraction:
                 offset = (self.lateral_m * (2.0 * draw[1] - 1.0), self.yaw_rad * (2.0 * draw[2] - 1.0))
-        return self.base.to_tensors(self.base.sample(log_index, t, pose_offset=offset))
+        return self.base.to_tensors(self.base.sample(log_index, t, pose_offset=offset, lead_back=self.lead_back))

@@ -611,7 +611,7 @@ class SceneLog:
         return self._check(t) + num * spacing_ticks <= self.num_ticks - 1
 
     def waypoints(self, t: int, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS,
-                  from_pose: tuple[float, float, float] | None = None) -> np.ndarray:
+                  from_pose: tuple[float, float, float] | None = None, lead_back: int | None = None) -> np.ndarray:
         """(num, 2) float32 the ego's own future positions ``spacing_ticks * k`` ticks after ``t``
         (k = 1..num; 0.25 s .. 2.5 s by default), in the ego frame of tick ``t`` (x forward, y left).
 
@@ -620,9 +620,13 @@ class SceneLog:
 
         ``from_pose`` (world x, y, yaw): the labels of an ego displaced there at tick ``t``
         (pose augmentation): the logged path shifted by the displacement, the shift fading
-        linearly to none at the last waypoint, in the displaced ego's frame, so the
-        labels lead back onto the logged path.
+        linearly to none at waypoint ``lead_back`` (None: the last) and none after it, in
+        the displaced ego's frame, so the labels lead back onto the logged path.
         """
+        if lead_back is None:
+            lead_back = num
+        if isinstance(lead_back, bool) or not isinstance(lead_back, (int, np.integer)) or not 1 <= lead_back <= num:
+            raise ValueError(f"lead_back={lead_back!r} is invalid: expected a waypoint number in 1..{num}")
         t = self._check(t)
         last = self.num_ticks - 1
         times = np.minimum(t + spacing_ticks * np.arange(1, num + 1), last)
@@ -633,7 +637,7 @@ class SceneLog:
         points = (1.0 - w) * xy[i0] + w * xy[i1]
         x, y, yaw = (float(v) for v in self.ego_pose(t))
         if from_pose is not None:
-            fade = 1.0 - np.arange(1, num + 1, dtype=np.float64)[:, None] / num
+            fade = np.maximum(1.0 - np.arange(1, num + 1, dtype=np.float64)[:, None] / lead_back, 0.0)
             points = points + fade * np.array([from_pose[0] - x, from_pose[1] - y])
             x, y, yaw = (float(v) for v in from_pose)
         return world_to_ego(points, x, y, yaw).astype(np.float32)

@@ -38,6 +38,7 @@ from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from cat_gym.data.dataset import PoseAugmented, SceneLogDataset, log_paths, split_by_route
+from cat_gym.data.scene_log import WAYPOINT_COUNT
 from cat_gym.training.common import (
     BEST,
     LAST,
@@ -125,6 +126,13 @@ class TeacherTrainConfig:
     pose, and drove on there (results/teacher_v5_brake/)."""
     pose_yaw_deg: float = 15.0
     """Largest heading displacement (uniform in +-this; 10 before 2026-12-14)."""
+    pose_lead_back: int = 4
+    """The labels of a displaced pose reach the logged path at this waypoint (4: 1 s on, the
+    controller's aim point; 10, the last, before 2026-12-14). With 10 the label of the aim
+    waypoint took back only 0.4 of the displacement; the sixth teacher, whose aim point sat
+    0.3-0.6 m inside bends, then settled 1-2 m inside long bends, into the oncoming lane
+    (results/teacher_longest6_trace.jsonl), where the same controller fed route waypoints
+    that are back on the route at once drives as well as the expert (``expert_plan``)."""
     speed_dropout: float = 0.5
     """Share of the training samples whose speed input reads 0. A teacher fed the true speed
     leaned on it: on the same BEV its waypoints stepped 0.02-0.11 m from standstill and
@@ -150,6 +158,8 @@ class TeacherTrainConfig:
             if values[key] == 0:
                 values[key] = None
         cfg = TeacherTrainConfig(**values)
+        if isinstance(cfg.pose_lead_back, bool) or not isinstance(cfg.pose_lead_back, int) or not 1 <= cfg.pose_lead_back <= WAYPOINT_COUNT:
+            raise ValueError(f"pose_lead_back must be a waypoint number in 1..{WAYPOINT_COUNT}, got {cfg.pose_lead_back!r}")
         for key in ("epochs", "batch_size", "lr_step_epochs", "log_every", "sample_chunk", "turn_repeat"):
             value = getattr(cfg, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -175,8 +185,8 @@ class TeacherTrainConfig:
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the run in ``out`` (not ``epochs``: a finished run can be extended)."""
         keep = ("preset", "bev_channels", "val_fraction", "batch_size", "lr", "lr_step_epochs", "lr_gamma", "samples_per_epoch", "val_samples",
-                "sample_chunk", "keep_stationary", "turn_repeat", "turn_lateral_m", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "speed_dropout", "seed",
-                "model_overrides")
+                "sample_chunk", "keep_stationary", "turn_repeat", "turn_lateral_m", "pose_fraction", "pose_lateral_m", "pose_yaw_deg", "pose_lead_back", "speed_dropout",
+                "seed", "model_overrides")
         return {key: getattr(self, key) for key in keep}
 
 
@@ -205,7 +215,7 @@ def train_command(cfg: TeacherTrainConfig) -> str:
     return " ".join(parts)
 
 
-LEGACY_SETTINGS = {"turn_repeat": 1, "turn_lateral_m": 2.0}
+LEGACY_SETTINGS = {"turn_repeat": 1, "turn_lateral_m": 2.0, "pose_lead_back": 10}
 """What runs made before a setting existed did: their checkpoints lack it."""
 
 
@@ -317,7 +327,7 @@ def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, A
     kept = _thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
     train_indices = _with_turns_repeated(turning, kept, cfg.turn_repeat)
     train_data = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m,
-                               yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed)
+                               yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed, lead_back=cfg.pose_lead_back)
     data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
             "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
             "train_samples": len(train_set), "train_samples_kept": len(kept),
