@@ -131,7 +131,7 @@ class TeacherTrainConfig:
     controller's aim point; 10, the last, before 2026-12-14). With 10 the label of the aim
     waypoint took back only 0.4 of the displacement; the sixth teacher, whose aim point sat
     0.3-0.6 m inside bends, then settled 1-2 m inside long bends, into the oncoming lane
-    (results/teacher_longest6_trace.jsonl), where the same controller fed route waypoints
+    (results/teacher_v6/longest6_trace.jsonl), where the same controller fed route waypoints
     that are back on the route at once drives as well as the expert (``expert_plan``)."""
     speed_dropout: float = 0.5
     """Share of the training samples whose speed input reads 0. A teacher fed the true speed
