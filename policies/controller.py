@@ -108,9 +108,10 @@ class WaypointController:
         self._stopped_s = 0.0
         self._creep_left_s = 0.0
 
-    def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False) -> np.ndarray:
+    def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False, hold: bool = False) -> np.ndarray:
         """``brake``: the agent's own wish to stop (a brake classifier): full brake whatever the
-        waypoints say, except while creeping (the creep rule still frees a car that stands too long)."""
+        waypoints say, except while creeping (the creep rule still frees a car that stands too long).
+        ``hold``: a stop that not even the creep rule overrides (it ends a creep and restarts its wait)."""
         wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
         if wp.shape[0] < 2 or not np.isfinite(wp).all():
             raise ValueError(f"waypoints must be a finite (N >= 2, 2) array, got shape {np.shape(waypoints)}")
@@ -120,12 +121,14 @@ class WaypointController:
             self._stopped_s += self.dt_s
         else:
             self._stopped_s = 0.0
-        if self._stopped_s > self.creep_after_s:
+        if hold:
+            self._creep_left_s, self._stopped_s = 0.0, 0.0
+        elif self._stopped_s > self.creep_after_s:
             self._creep_left_s, self._stopped_s = self.creep_for_s, 0.0
         if self._creep_left_s > 0.0:
             self._creep_left_s -= self.dt_s
             desired = max(desired, self.creep_speed_mps)
-        brake = (bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0
+        brake = bool(hold) or ((bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0)
         aim = wp[min(self.aim_index, len(wp) - 1)]
         if np.hypot(*aim) < self.min_aim_m:  # a short plan: aim at its end
             aim = wp[-1]

@@ -48,6 +48,9 @@ class TeacherAgent:
         brake_threshold: with a brake classifier (``TeacherConfig.brake_head``), the agent
             brakes when its probability is above this (whatever the waypoints say);
             None or above 1 ignores the classifier.
+        creep_over_brake: whether the controller's creep rule (roll forward after a long
+            stop) may override the classifier's brake (True, as before 2026-12-14); False
+            makes the classifier's stop a ``hold``: the car creeps only past plans that stop.
 
     After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2), the
     command head's probabilities ``command_probs`` (6,) and, with a brake classifier,
@@ -58,7 +61,7 @@ class TeacherAgent:
     observation = "teacher"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
-                 brake_threshold: float | None = 0.5):
+                 brake_threshold: float | None = 0.5, creep_over_brake: bool = True):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -72,6 +75,9 @@ class TeacherAgent:
                                             or not brake_threshold >= 0.0):
             raise ValueError(f"brake_threshold={brake_threshold!r} is invalid: expected a probability >= 0 (or None to ignore the classifier)")
         self.brake_threshold = None if brake_threshold is None else float(brake_threshold)
+        if type(creep_over_brake) is not bool:
+            raise ValueError(f"creep_over_brake={creep_over_brake!r} is invalid: expected true or false")
+        self.creep_over_brake = creep_over_brake
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = load_teacher(path)
@@ -111,4 +117,6 @@ class TeacherAgent:
         if "brake_logit" in out:
             self.info["brake_prob"] = float(torch.sigmoid(out["brake_logit"][0]))
             brake = self.brake_threshold is not None and self.info["brake_prob"] > self.brake_threshold
+        if brake and not self.creep_over_brake:
+            return self.controller.control(waypoints, float(speed[0, 0]), hold=True)
         return self.controller.control(waypoints, float(speed[0, 0]), brake=brake)

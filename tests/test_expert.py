@@ -174,6 +174,11 @@ def test_waypoint_controller_brakes_when_told_except_while_creeping():
     ctrl.reset()
     actions = [ctrl.control(go, speed_mps=0.0, brake=True)[1] for _ in range(20)]  # stands, told to brake
     assert actions[0] == -1.0 and max(actions) > 0.0  # after 1 s standing it creeps anyway
+    ctrl.reset()
+    held = [ctrl.control(go, speed_mps=0.0, hold=True)[1] for _ in range(20)]
+    assert max(held) == -1.0  # a hold is never crept over
+    stop = np.zeros((10, 2))  # a plan that stays: the creep rule still frees it once the hold ends
+    assert max(ctrl.control(stop, speed_mps=0.0)[1] for _ in range(20)) > 0.0
 
 
 def test_pid_windowed_integral():

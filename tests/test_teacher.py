@@ -372,6 +372,13 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
     assert stop.act(None, obs)[1] == -1.0 and stop.info["brake_prob"] > 0.99
     np.testing.assert_allclose(stop.info["waypoints"][:, 0], np.arange(1.0, 11.0), atol=1e-5)  # the plan still says go
     assert TeacherAgent(checkpoint=stop_path, brake_threshold=None).act(None, obs)[1] > 0.0  # the classifier ignored
+    standing = dict(obs, speed=np.array([0.0], np.float32))
+    for creep_over_brake, creeps in ((True, True), (False, False)):
+        agent = TeacherAgent(checkpoint=stop_path, creep_over_brake=creep_over_brake)
+        accel = [agent.act(None, standing)[1] for _ in range(250)]  # 25 s standing: past the 20 s creep wait
+        assert (max(accel) > 0.0) == creeps
+    with pytest.raises(ValueError, match="creep_over_brake"):
+        TeacherAgent(checkpoint=stop_path, creep_over_brake="no")
     with pytest.raises(ValueError, match="brake_threshold"):
         TeacherAgent(checkpoint=stop_path, brake_threshold=-0.5)
 
