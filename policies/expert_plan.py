@@ -17,7 +17,7 @@ import numpy as np
 from cat_gym.world.geometry import world_to_ego
 from cat_gym.world.routes import ROUTE_STEP_M
 from policies.controller import NUM_WAYPOINTS, WAYPOINT_SPACING_S, WaypointController
-from policies.expert import Expert
+from policies.expert import Expert, _route_pose
 
 ACCEL_MPS2 = 2.0
 DECEL_MPS2 = 4.0
@@ -62,10 +62,8 @@ class ExpertPlan:
         target = float(self.expert.info["target_speed"])
         brake = target <= 0.0 and self.expert.info["hazard"] != "none"
         x, y, yaw, speed = (float(v) for v in u.world.ego[:4])
-        points = u.route.points
-        s = u.tracker.index * ROUTE_STEP_M + plan_distances_m(speed, max(target, 0.0))
-        arc = np.arange(len(points)) * ROUTE_STEP_M
-        world = np.stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])], axis=1)
+        route, index = u.route, u.tracker.index
+        world = np.array([_route_pose(route.points, route.yaw, index, s / ROUTE_STEP_M)[:2] for s in plan_distances_m(speed, max(target, 0.0))])
         self.info = {"target_speed": target, "brake": float(brake)}
         return world_to_ego(world, x, y, yaw), brake
 

@@ -117,6 +117,4 @@ class TeacherAgent:
         if "brake_logit" in out:
             self.info["brake_prob"] = float(torch.sigmoid(out["brake_logit"][0]))
             brake = self.brake_threshold is not None and self.info["brake_prob"] > self.brake_threshold
-        if brake and not self.creep_over_brake:
-            return self.controller.control(waypoints, float(speed[0, 0]), hold=True)
-        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake)
+        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=brake and not self.creep_over_brake)

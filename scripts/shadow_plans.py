@@ -21,6 +21,7 @@ import cat_gym  # noqa: F401  (registers the envs)
 from cat_gym.benchmark.evaluate import task_seed
 from cat_gym.benchmark.suites import get_suite
 from cat_gym.cli import parse_routes
+from cat_gym.world.geometry import wrap_angle
 from policies.controller import WaypointController
 from policies.expert_plan import ExpertPlan
 from policies.teacher_agent import TeacherAgent
@@ -42,7 +43,7 @@ def drive(agent: TeacherAgent, spec) -> list[tuple]:
         plan, _ = shadow.plan(env, obs)
         action = agent.act(env, obs)
         i = env.tracker.index
-        turn = math.remainder(float(route.yaw[min(i + 10, len(route.yaw) - 1)] - route.yaw[i]), 2 * math.pi)
+        turn = wrap_angle(float(route.yaw[min(i + 10, len(route.yaw) - 1)] - route.yaw[i]))
         rows.append((float(env.world.ego[3]), env.tracker.lateral_m, math.degrees(env.tracker.heading_error_rad), turn, int(obs["command"]),
                      float(agent.info["waypoints"][AIM, 1]), float(plan[AIM, 1])))
         obs, _, terminated, truncated, _ = env.step(action)
