@@ -108,6 +108,12 @@ class WaypointController:
         self._stopped_s = 0.0
         self._creep_left_s = 0.0
 
+    def creeping(self, speed_mps: float) -> bool:
+        """Whether the creep rule drives the next ``control`` call at this speed (unless it
+        holds): a creep under way, or the wait after a long stop about to run out."""
+        stopped = self._stopped_s + self.dt_s if speed_mps < 0.1 else 0.0
+        return self._creep_left_s > 0.0 or stopped > self.creep_after_s
+
     def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False, hold: bool = False) -> np.ndarray:
         """``brake``: the agent's own wish to stop (a brake classifier): full brake whatever the
         waypoints say, except while creeping (the creep rule still frees a car that stands too long).

@@ -36,6 +36,32 @@ def load_teacher(path: str | os.PathLike):
     return model, ckpt
 
 
+def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
+    """The ``BevGuard`` of a ``guard`` argument (see ``TeacherAgent``) for a BEV of
+    ``env_settings`` (``bev_channels``, ``bev_size``, ``pixels_per_meter``), or None."""
+    from policies.bev_guard import PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, VEHICLE_CORRIDOR, BevGuard, Corridor
+
+    if guard is None or guard is False:
+        return None
+    if guard is True:
+        guard = {"pedestrians": {}, "red_lights": {}}
+    if not isinstance(guard, Mapping) or set(guard) - {"pedestrians", "red_lights", "vehicles"}:
+        raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys 'pedestrians', 'red_lights', 'vehicles'")
+    corridors = {}
+    for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR)):
+        fields = guard.get(key)
+        if fields is None:
+            corridors[key] = None
+            continue
+        if not isinstance(fields, Mapping):
+            raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of Corridor fields (ahead_m, half_width_m, back_m)")
+        unknown = set(fields) - {"ahead_m", "half_width_m", "back_m"}
+        if unknown:
+            raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected ahead_m, half_width_m, back_m")
+        corridors[key] = Corridor(**{"ahead_m": default.ahead_m, "half_width_m": default.half_width_m, "back_m": default.back_m, **fields})
+    return BevGuard(env_settings["bev_channels"], env_settings["bev_size"], env_settings["pixels_per_meter"], **corridors)
+
+
 class TeacherAgent:
     """The privileged teacher driving through ``WaypointController``.
 
@@ -51,17 +77,26 @@ class TeacherAgent:
         creep_over_brake: whether the controller's creep rule (roll forward after a long
             stop) may override the classifier's brake (True, as before 2026-12-14); False
             makes the classifier's stop a ``hold``: the car creeps only past plans that stop.
+        guard: a ``policies.bev_guard.BevGuard`` stop from the agent's own BEV (a pedestrian
+            or a red stop line just ahead of the bumper, and while creeping a vehicle) as a
+            controller ``hold``: ``{"pedestrians": {...}, "red_lights": {...},
+            "vehicles": {...}}`` with ``Corridor`` fields (an
+            empty dict takes the default corridor, ``None`` or a missing key watches
+            nothing); ``True`` (the default since 2026-12-16) watches the default pedestrian
+            and red-line corridors; None or False: no guard (as every teacher result
+            recorded before, whose commands say ``"guard": false``).
 
     After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2), the
-    command head's probabilities ``command_probs`` (6,) and, with a brake classifier,
-    ``brake_prob``.
+    command head's probabilities ``command_probs`` (6,), with a brake classifier
+    ``brake_prob``, and with a guard ``guard`` (its reason to stop, or None).
     """
 
     name = "teacher"
     observation = "teacher"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
-                 brake_threshold: float | None = 0.5, creep_over_brake: bool = True):
+                 brake_threshold: float | None = 0.5, creep_over_brake: bool = True,
+                 guard: bool | Mapping[str, Any] | None = True):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -84,6 +119,7 @@ class TeacherAgent:
         self.config = self.model.cfg
         self.env_settings: dict[str, Any] = self.config.env_settings()
         self.controller = WaypointController(**dict(controller or {}))
+        self.guard = make_guard(guard, self.env_settings)
         self.info: dict[str, Any] = {}
 
     def dataset_settings(self) -> dict[str, Any]:
@@ -117,4 +153,8 @@ class TeacherAgent:
         if "brake_logit" in out:
             self.info["brake_prob"] = float(torch.sigmoid(out["brake_logit"][0]))
             brake = self.brake_threshold is not None and self.info["brake_prob"] > self.brake_threshold
-        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=brake and not self.creep_over_brake)
+        hold = brake and not self.creep_over_brake
+        if self.guard is not None:
+            self.info["guard"] = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(float(speed[0, 0])))
+            hold = hold or self.info["guard"] is not None
+        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=hold)

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import cat_gym  # noqa: F401
@@ -145,3 +146,11 @@ def test_trace_writes_the_context_of_each_counted_infraction(tmp_path):
             assert abs(actor["x_m"]) < 10.0 and abs(actor["y_m"]) < 10.0  # touching the ego
     plain = evaluate(EvalConfig(agent="route_follower", suite="quick", routes=[0], out=str(tmp_path / "plain")), progress=False)
     assert plain["routes"][0]["ds"] == results["routes"][0]["ds"]  # tracing changes nothing
+
+
+def test_trace_keeps_the_agents_scalars_and_labels():
+    from cat_gym.benchmark.trace import _agent_scalars
+
+    info = {"brake_prob": np.float32(0.25), "guard": "pedestrian", "stopped": True, "waypoints": np.stack([np.arange(1.0, 11.0), np.zeros(10)], 1),
+            "command_probs": np.zeros(6), "nothing": None}
+    assert _agent_scalars(info) == {"brake_prob": 0.25, "guard": "pedestrian", "plan_mps": 4.0}

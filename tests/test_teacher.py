@@ -383,6 +383,48 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
         TeacherAgent(checkpoint=stop_path, brake_threshold=-0.5)
 
 
+def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path):
+    from cat_gym.presets import bev_ego_offset_px
+    from cat_gym.world.kinematics import EGO_LENGTH_M
+    from policies.bev_guard import corridor_slices
+
+    go_path = _straight_ahead_checkpoint(tmp_path / "go.pt")
+    rows, cols = corridor_slices(96, 2.5, bev_ego_offset_px(96), 0.5 * EGO_LENGTH_M + 0.5, 0.5 * EGO_LENGTH_M + 1.5, 0.4)
+    obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([2.0], np.float32)}
+    pedestrian, red, green = (dict(obs, bev=obs["bev"].copy()) for _ in range(3))
+    pedestrian["bev"][10, rows, cols] = 255
+    red["bev"][14, rows, cols] = 255
+    off_route = dict(red, bev=red["bev"].copy())
+    red["bev"][1, rows, cols] = 255  # the route crosses the line
+    green["bev"][14, rows, cols] = 80
+    green["bev"][1, rows, cols] = 255
+    guarded = TeacherAgent(checkpoint=go_path, guard=True)
+    for case, reason in ((obs, None), (green, None), (off_route, None), (pedestrian, "pedestrian"), (red, "red_light")):
+        accel = guarded.act(None, case)[1]
+        assert guarded.info["guard"] == reason
+        assert (accel == -1.0) == (reason is not None)
+    assert TeacherAgent(checkpoint=go_path, guard=False).act(None, pedestrian)[1] > 0.0  # no guard
+    assert TeacherAgent(checkpoint=go_path).guard is not None  # on by default
+    only_red = TeacherAgent(checkpoint=go_path, guard={"red_lights": {}})
+    assert only_red.act(None, pedestrian)[1] > 0.0 and only_red.act(None, red)[1] == -1.0
+    short = TeacherAgent(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
+    assert short.act(None, pedestrian)[1] > 0.0  # the pedestrian is beyond a 0.3 m corridor
+    # the guard's stop is a hold: a classifier that says stop no longer creeps towards the red line
+    stop = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=True)
+    standing = dict(red, speed=np.array([0.0], np.float32))
+    assert max(stop.act(None, standing)[1] for _ in range(250)) == -1.0
+    # a vehicle just ahead stops only a creep
+    vehicle = dict(standing, bev=obs["bev"].copy())
+    vehicle["bev"][6, rows, cols] = 255
+    for guard, creeps in ((True, True), (False, True), ({"vehicles": {}}, False)):
+        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=guard)
+        assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
+    assert TeacherAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
+    for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes"):
+        with pytest.raises(ValueError):
+            TeacherAgent(checkpoint=go_path, guard=bad)
+
+
 def test_checkpoints_made_before_the_brake_classifier_load_without_it(tmp_path):
     cfg = TeacherConfig.from_preset("cpu", "full", **TINY, brake_head=False)
     old = {k: v for k, v in cfg.as_dict().items() if k != "brake_head"}  # such checkpoints lack the key

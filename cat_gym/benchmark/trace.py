@@ -11,7 +11,8 @@ each new infraction of a ``TRACED_KINDS`` kind, ``InfractionTrace`` writes one e
   (degrees) and its speed;
 * ``history``: the last ``seconds`` of ticks, oldest first: ``t``, ``speed``,
   ``steer`` and ``accel`` (the action), ``lateral_m``, ``heading_deg`` and every
-  scalar of the agent's ``info`` (the teacher: ``brake_prob``), plus ``plan_mps`` (the
+  scalar and string of the agent's ``info`` (the teacher: ``brake_prob``, and its
+  guard's reason to stop, ``guard``, while it has one), plus ``plan_mps`` (the
   speed its ``waypoints`` ask for: mean step / 0.25 s) when the agent reports waypoints.
 
 The entries go to ``trace.jsonl`` in the evaluation folder, one JSON line each, with
@@ -35,8 +36,8 @@ TRACED_KINDS = ("pedestrian", "vehicle", "layout", "red_light", "route_deviation
 """Every infraction kind but ``outside_lane`` (reported per stretch of road, many times a route)."""
 
 
-def _agent_scalars(info: Any) -> dict[str, float]:
-    out: dict[str, float] = {}
+def _agent_scalars(info: Any) -> dict[str, float | str]:
+    out: dict[str, float | str] = {}
     if not isinstance(info, dict):
         return out
     for key, value in info.items():
@@ -44,6 +45,8 @@ def _agent_scalars(info: Any) -> dict[str, float]:
             continue
         if isinstance(value, (int, float, np.integer, np.floating)):
             out[key] = round(float(value), 4)
+        elif isinstance(value, str):
+            out[key] = value
     waypoints = info.get("waypoints")
     if waypoints is not None:
         out["plan_mps"] = round(plan_speed_mps(waypoints), 3)

@@ -1,0 +1,188 @@
+"""Stops a BEV-driven agent takes from its own observation: a pedestrian, or a red stop
+line, just ahead of the front bumper along the path the agent plans.
+
+Why: on longest6 (one repetition) the eighth teacher had 26 pedestrian collisions, every
+one with a standing pedestrian and the ego below 3 m/s, 19 of them in front of it, and
+11 red lights, all after standing 3 s or more: the shared controller's creep rule (roll
+forward after 20 s standing) overrode its brake classifier on long reds
+(``results/teacher_longest6_trace.jsonl``). The guard reads the BEV the agent already
+gets (DESIGN section 4: ``pedestrians_t0``, and the red (255) stop lines of
+``lights_t0``, and while the controller creeps ``vehicles_t0``) and the agent turns a
+hit into the controller's ``hold``: a full stop that not even the creep rule overrides,
+until the pixels leave the corridor (the pedestrian walks on or turns back, the light
+changes). A hold restarts the creep rule's 20 s wait; a variant that kept the time stood
+(creep as soon as the way clears) did worse on the one route tried (longest6 route 11:
+timeout at DS 34 against blocked at DS 68, pedestrians crossing in front again and again).
+
+Corridor: the BEV pixels whose centres lie within ``half_width_m`` of the planned path
+(the ego centre, then the plan's waypoints, extended straight), at path arcs from
+``back_m`` before to ``ahead_m`` beyond the front bumper (half the ego's length along
+the path). Pedestrian boxes are drawn with a half extent of at least 0.8 m, so a
+pedestrian whose centre is 0.8 m beyond the corridor already shows in it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cat_gym.presets import bev_ego_offset_px
+from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, LIGHT_VALUES
+from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
+from cat_gym.world.state import LIGHT_RED
+
+VEHICLES_NOW = BEV_CHANNEL_NAMES.index("vehicles_t0")
+PEDESTRIANS_NOW = BEV_CHANNEL_NAMES.index("pedestrians_t0")
+LIGHTS_NOW = BEV_CHANNEL_NAMES.index("lights_t0")
+ROUTE = BEV_CHANNEL_NAMES.index("route")
+RED_VALUE = LIGHT_VALUES[LIGHT_RED]
+
+
+def corridor_slices(size_px: int, pixels_per_meter: float, ego_offset_px: int, x_from_m: float, x_to_m: float,
+                    half_width_m: float) -> tuple[slice, slice]:
+    """(rows, cols) of the BEV pixels whose centres lie in the ego-frame rectangle
+    ``x_from_m <= x <= x_to_m``, ``|y| <= half_width_m`` (clipped to the image; possibly empty).
+
+    Pixel centres: ``row = size - offset - 0.5 - ppm x``, ``col = size / 2 - 0.5 - ppm y``."""
+    if not (x_to_m >= x_from_m and half_width_m >= 0.0):
+        raise ValueError(f"empty corridor: x from {x_from_m} to {x_to_m}, half width {half_width_m}")
+    ppm, centre_row, centre_col = float(pixels_per_meter), size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
+    row0 = max(0, math.ceil(centre_row - ppm * x_to_m))
+    row1 = min(size_px - 1, math.floor(centre_row - ppm * x_from_m))
+    col0 = max(0, math.ceil(centre_col - ppm * half_width_m))
+    col1 = min(size_px - 1, math.floor(centre_col + ppm * half_width_m))
+    return slice(row0, max(row0, row1 + 1)), slice(col0, max(col0, col1 + 1))
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """A corridor along the plan (see the module docstring), in metres: path arcs from
+    ``back_m`` before the front bumper (negative: beyond it) to ``ahead_m`` beyond it,
+    ``half_width_m`` either side of the path."""
+
+    ahead_m: float
+    half_width_m: float
+    back_m: float = 0.0
+
+    def __post_init__(self):
+        for name in ("ahead_m", "half_width_m", "back_m"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres")
+        if not (self.ahead_m >= 0.0 and self.half_width_m >= 0.0 and self.ahead_m + self.back_m > 0.0):
+            raise ValueError(f"{self} is invalid: expected ahead_m >= 0, half_width_m >= 0 and ahead_m + back_m > 0")
+
+
+PEDESTRIAN_CORRIDOR = Corridor(ahead_m=2.0, half_width_m=0.5 * EGO_WIDTH_M + 0.3)
+"""Default pedestrian corridor: 2 m beyond the bumper, the ego's width and 0.3 m either side."""
+RED_LINE_CORRIDOR = Corridor(ahead_m=3.5, half_width_m=0.5, back_m=-0.5)
+"""Default red-line corridor: narrow (a stop line of the next lane must not show), from
+0.5 m to 3.5 m beyond the bumper. Stop lines are drawn 1 m thick about the line the
+red-light rule counts, so this sees the far half of a line whose middle lies 0-4 m
+ahead of the bumper (the teacher, like the expert, stops about 1.5 m before it), and
+nothing of a line the bumper is already past: standing on a line it has crossed helps
+nothing, and on longest6 route 22 a car stopped over its own line stood there through
+the light's next green phases (the hold restarted the creep rule's wait every red)."""
+VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
+"""Default vehicle corridor, watched only while the controller creeps (or is about to):
+1.5 m beyond the bumper, the ego's width and 0.2 m either side. The expert's creep, too,
+still brakes for what it would meet within 0.75 s."""
+
+
+def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(arc, offset) of ego-frame ``points`` (N, 2) along the path that starts at the ego centre
+    and runs through ``waypoints`` (K, 2): the arc length of each point's nearest path point
+    and its distance from the path. The path is extended straight along its last segment
+    to ``reach_m``; with no waypoints, or a plan shorter than 0.5 m, it runs straight ahead."""
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    path = np.zeros((1, 2))
+    if waypoints is not None:
+        wp = np.asarray(waypoints, np.float64).reshape(-1, 2)
+        steps = np.linalg.norm(np.diff(np.vstack([path, wp]), axis=0), axis=1)
+        keep = np.cumsum(steps) > 0.0
+        if steps.sum() >= 0.5:
+            path = np.vstack([path, wp[keep]])
+            steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+            path = path[np.concatenate([[True], steps > 1e-6])]
+    if len(path) == 1:
+        path = np.array([[0.0, 0.0], [1.0, 0.0]])
+    length = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+    if length < reach_m:
+        direction = path[-1] - path[-2]
+        path = np.vstack([path, path[-1] + direction / np.linalg.norm(direction) * (reach_m - length + 1.0)])
+    seg0, seg = path[:-1], np.diff(path, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    arc0 = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
+    rel = pts[:, None, :] - seg0[None]  # (N, S, 2)
+    f = np.clip((rel * seg[None]).sum(-1) / (seg_len * seg_len)[None], 0.0, 1.0)
+    dist = np.linalg.norm(rel - f[..., None] * seg[None], axis=-1)
+    best = dist.argmin(axis=1)
+    rows = np.arange(len(pts))
+    return arc0[best] + f[rows, best] * seg_len[best], dist[rows, best]
+
+
+class BevGuard:
+    """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
+    (only asked while creeping) or None.
+
+    A corridor follows the agent's planned path (the ego centre, then its waypoints):
+    the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
+    front bumper's arc (half the ego's length) and within ``half_width_m`` of the path.
+    Without a plan it runs straight ahead. A red line counts only where the BEV's route
+    channel (when it has one: not ``basic``) covers it: the stop line of a lane the route
+    does not take (the crossing road's, seen from inside a junction) asks for nothing.
+
+    Args:
+        bev_channels, bev_size, pixels_per_meter: the BEV the agent observes (its model's
+            ``env_settings``).
+        pedestrians, red_lights, vehicles: the corridors to watch (None: not watched);
+            vehicles only while creeping.
+    """
+
+    def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
+                 pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
+                 vehicles: Corridor | None = None):
+        if bev_channels not in BEV_CHANNEL_PRESETS:
+            raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
+        kept = BEV_CHANNEL_PRESETS[bev_channels]
+        self.size_px, self.pixels_per_meter = int(bev_size), float(pixels_per_meter)
+        offset = bev_ego_offset_px(self.size_px)
+        self.bumper_m = 0.5 * EGO_LENGTH_M
+        self._checks: list[tuple[str, int, int, Corridor, tuple[slice, slice]]] = []
+        for reason, corridor, channel, threshold in (("pedestrian", pedestrians, PEDESTRIANS_NOW, 1),
+                                                     ("red_light", red_lights, LIGHTS_NOW, RED_VALUE),
+                                                     ("vehicle", vehicles, VEHICLES_NOW, 1)):
+            if corridor is None:
+                continue
+            # the pixels any path could bring into the corridor: within reach of the bumper, ahead of the rear axle
+            reach = self.bumper_m + corridor.ahead_m + corridor.half_width_m
+            window = corridor_slices(self.size_px, self.pixels_per_meter, offset, 0.0, reach, reach)
+            self._checks.append((reason, kept.index(channel), threshold, corridor, window))
+        self._centre_row, self._centre_col = self.size_px - offset - 0.5, self.size_px / 2.0 - 0.5
+        self._route = kept.index(ROUTE) if ROUTE in kept else None
+
+    def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False) -> str | None:
+        """The first watched corridor with a hit in ``bev`` (C, H, W) uint8 along the plan
+        ``waypoints`` (K, 2) ego-frame (None: straight ahead), or None. ``creeping``: the
+        controller creeps (or will this tick), so the vehicle corridor is watched too."""
+        bev = np.asarray(bev)
+        if bev.ndim != 3 or bev.shape[1:] != (self.size_px, self.size_px):
+            raise ValueError(f"bev must be (C, {self.size_px}, {self.size_px}), got shape {bev.shape}")
+        for reason, channel, threshold, corridor, (rows, cols) in self._checks:
+            if reason == "vehicle" and not creeping:
+                continue
+            hits = bev[channel, rows, cols] >= threshold
+            if reason == "red_light" and self._route is not None:
+                hits &= bev[self._route, rows, cols] > 0  # on the route: not a line of a lane it does not take
+            hit_rows, hit_cols = np.nonzero(hits)
+            if hit_rows.size == 0:
+                continue
+            x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
+            y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
+            arc, off = path_coordinates(np.stack([x, y], axis=1), waypoints, self.bumper_m + corridor.ahead_m)
+            inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + corridor.ahead_m)
+            if inside.any():
+                return reason
+        return None
