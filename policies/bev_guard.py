@@ -10,9 +10,9 @@ gets (DESIGN section 4: ``pedestrians_t0``, and the red (255) stop lines of
 ``lights_t0``, and while the controller creeps ``vehicles_t0``) and the agent turns a
 hit into the controller's ``hold``: a full stop that not even the creep rule overrides,
 until the pixels leave the corridor (the pedestrian walks on or turns back, the light
-changes). A hold restarts the creep rule's 20 s wait; a variant that kept the time stood
-(creep as soon as the way clears) did worse on the one route tried (longest6 route 11:
-timeout at DS 34 against blocked at DS 68, pedestrians crossing in front again and again).
+changes). A hold restarts the creep rule's 20 s wait. (A variant that kept the time
+stood, creeping as soon as the way cleared, was tried on one route where pedestrians
+crossed in front again and again, and did worse there; it was not kept.)
 
 Corridor: the BEV pixels whose centres lie within ``half_width_m`` of the planned path
 (the ego centre, then the plan's waypoints, extended straight), at path arcs from
@@ -65,8 +65,12 @@ class Corridor:
     ahead_m: float
     half_width_m: float
     back_m: float = 0.0
+    on_route: bool = False
+    """Count only the pixels that the BEV's route channel also covers (where it has one)."""
 
     def __post_init__(self):
+        if type(self.on_route) is not bool:
+            raise ValueError(f"on_route={self.on_route!r} is invalid: expected true or false")
         for name in ("ahead_m", "half_width_m", "back_m"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -77,14 +81,15 @@ class Corridor:
 
 PEDESTRIAN_CORRIDOR = Corridor(ahead_m=2.0, half_width_m=0.5 * EGO_WIDTH_M + 0.3)
 """Default pedestrian corridor: 2 m beyond the bumper, the ego's width and 0.3 m either side."""
-RED_LINE_CORRIDOR = Corridor(ahead_m=3.5, half_width_m=0.5, back_m=-0.5)
-"""Default red-line corridor: narrow (a stop line of the next lane must not show), from
-0.5 m to 3.5 m beyond the bumper. Stop lines are drawn 1 m thick about the line the
+RED_LINE_CORRIDOR = Corridor(ahead_m=3.5, half_width_m=0.5, back_m=-0.5, on_route=True)
+"""Default red-line corridor: narrow (a stop line of the next lane must not show), on the
+route (the stop line of a lane the route does not take, the crossing road's seen from
+inside a junction, asks for nothing), from 0.5 m to 3.5 m beyond the bumper. Stop lines are drawn 1 m thick about the line the
 red-light rule counts, so this sees the far half of a line whose middle lies 0-4 m
 ahead of the bumper (the teacher, like the expert, stops about 1.5 m before it), and
 nothing of a line the bumper is already past: standing on a line it has crossed helps
-nothing, and on longest6 route 22 a car stopped over its own line stood there through
-the light's next green phases (the hold restarted the creep rule's wait every red)."""
+nothing, and on longest6 route 22 the first guard (which counted lines up to 0.5 m
+behind the bumper) held the car over its own stop line until the route ended blocked."""
 VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
 """Default vehicle corridor, watched only while the controller creeps (or is about to):
 1.5 m beyond the bumper, the ego's width and 0.2 m either side. The expert's creep, too,
@@ -130,9 +135,8 @@ class BevGuard:
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
     front bumper's arc (half the ego's length) and within ``half_width_m`` of the path.
-    Without a plan it runs straight ahead. A red line counts only where the BEV's route
-    channel (when it has one: not ``basic``) covers it: the stop line of a lane the route
-    does not take (the crossing road's, seen from inside a junction) asks for nothing.
+    Without a plan it runs straight ahead. A corridor ``on_route`` counts only the pixels
+    the BEV's route channel covers too (every pixel where the BEV has none: ``basic``).
 
     Args:
         bev_channels, bev_size, pixels_per_meter: the BEV the agent observes (its model's
@@ -174,8 +178,8 @@ class BevGuard:
             if reason == "vehicle" and not creeping:
                 continue
             hits = bev[channel, rows, cols] >= threshold
-            if reason == "red_light" and self._route is not None:
-                hits &= bev[self._route, rows, cols] > 0  # on the route: not a line of a lane it does not take
+            if corridor.on_route and self._route is not None:
+                hits &= bev[self._route, rows, cols] > 0
             hit_rows, hit_cols = np.nonzero(hits)
             if hit_rows.size == 0:
                 continue

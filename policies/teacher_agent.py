@@ -10,6 +10,7 @@ set, size and resolution the model was trained on, and ``cat-gym evaluate`` buil
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -54,11 +55,12 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
             corridors[key] = None
             continue
         if not isinstance(fields, Mapping):
-            raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of Corridor fields (ahead_m, half_width_m, back_m)")
-        unknown = set(fields) - {"ahead_m", "half_width_m", "back_m"}
+            raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of Corridor fields")
+        names = [f.name for f in dataclasses.fields(Corridor)]
+        unknown = set(fields) - set(names)
         if unknown:
-            raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected ahead_m, half_width_m, back_m")
-        corridors[key] = Corridor(**{"ahead_m": default.ahead_m, "half_width_m": default.half_width_m, "back_m": default.back_m, **fields})
+            raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected {', '.join(names)}")
+        corridors[key] = dataclasses.replace(default, **fields)
     return BevGuard(env_settings["bev_channels"], env_settings["bev_size"], env_settings["pixels_per_meter"], **corridors)
 
 

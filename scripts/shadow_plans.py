@@ -12,6 +12,7 @@ and, on straight road, how far its plans lead back from beside the lane centre.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 import gymnasium as gym
@@ -56,8 +57,13 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None, help="teacher checkpoint (default: the shipped one)")
     parser.add_argument("--suite", default="town0205")
     parser.add_argument("--routes", default="0,8,14,20,24,28,32,36")
+    parser.add_argument("--agent-kwargs", default=None,
+                        help='JSON object of TeacherAgent keyword arguments, e.g. \'{"guard": false}\' (the runs recorded before 2026-12-16)')
     args = parser.parse_args()
-    agent = TeacherAgent(checkpoint=args.checkpoint)
+    kwargs = json.loads(args.agent_kwargs) if args.agent_kwargs else {}
+    if not isinstance(kwargs, dict):
+        parser.error(f"--agent-kwargs must be a JSON object, got {args.agent_kwargs!r}")
+    agent = TeacherAgent(checkpoint=args.checkpoint, **kwargs)
     suite = get_suite(args.suite)
     rows = []
     for index in parse_routes(args.routes):

@@ -112,6 +112,8 @@ def test_a_red_stop_line_just_ahead_asks_for_a_stop(renderer):
     ego = (line_x - 0.5 - BUMPER - 1.5, -1.75, 0.0)
     off_route = renderer.render([snapshot(ego=ego, light_state=(LIGHT_RED, LIGHT_RED))], route_ahead(ego[0], y=1.75))
     assert guard(off_route, STRAIGHT) is None  # a red line the route does not cross (the route runs in another lane)
+    anywhere = BevGuard("full", SIZE, PPM, red_lights=Corridor(ahead_m=3.5, half_width_m=0.5, back_m=-0.5, on_route=False))
+    assert anywhere(off_route, STRAIGHT) == "red_light"
     basic = BevRenderer(straight_town(), size_px=SIZE, pixels_per_meter=PPM, ego_offset_px=bev_ego_offset_px(SIZE), channels="basic")
     assert BevGuard("basic", SIZE, PPM)(basic.render([snapshot(ego=ego, light_state=(LIGHT_RED, LIGHT_RED))], route_ahead(ego[0], y=1.75)),
                                         STRAIGHT) == "red_light"  # no route channel: every red line in the corridor counts
@@ -153,5 +155,7 @@ def test_guard_checks_its_inputs():
         Corridor(ahead_m=-1.0, half_width_m=1.0)
     with pytest.raises(ValueError, match=r"ahead_m \+ back_m"):
         Corridor(ahead_m=1.0, half_width_m=1.0, back_m=-1.0)
+    with pytest.raises(ValueError, match="on_route"):
+        Corridor(ahead_m=1.0, half_width_m=1.0, on_route="yes")
     with pytest.raises(ValueError, match="bev must be"):
         BevGuard("full", SIZE, PPM)(np.zeros((21, 64, 64), np.uint8))
