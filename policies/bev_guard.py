@@ -40,6 +40,11 @@ ROUTE = BEV_CHANNEL_NAMES.index("route")
 RED_VALUE = LIGHT_VALUES[LIGHT_RED]
 
 
+def _ego_pixel(size_px: int, ego_offset_px: int) -> tuple[float, float]:
+    """(row, col) of the ego centre in pixel-centre coordinates (``cat_gym.sensors.bev``)."""
+    return size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
+
+
 def corridor_slices(size_px: int, pixels_per_meter: float, ego_offset_px: int, x_from_m: float, x_to_m: float,
                     half_width_m: float) -> tuple[slice, slice]:
     """(rows, cols) of the BEV pixels whose centres lie in the ego-frame rectangle
@@ -48,7 +53,8 @@ def corridor_slices(size_px: int, pixels_per_meter: float, ego_offset_px: int, x
     Pixel centres: ``row = size - offset - 0.5 - ppm x``, ``col = size / 2 - 0.5 - ppm y``."""
     if not (x_to_m >= x_from_m and half_width_m >= 0.0):
         raise ValueError(f"empty corridor: x from {x_from_m} to {x_to_m}, half width {half_width_m}")
-    ppm, centre_row, centre_col = float(pixels_per_meter), size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
+    ppm = float(pixels_per_meter)
+    centre_row, centre_col = _ego_pixel(size_px, ego_offset_px)
     row0 = max(0, math.ceil(centre_row - ppm * x_to_m))
     row1 = min(size_px - 1, math.floor(centre_row - ppm * x_from_m))
     col0 = max(0, math.ceil(centre_col - ppm * half_width_m))
@@ -84,9 +90,9 @@ PEDESTRIAN_CORRIDOR = Corridor(ahead_m=2.0, half_width_m=0.5 * EGO_WIDTH_M + 0.3
 RED_LINE_CORRIDOR = Corridor(ahead_m=3.5, half_width_m=0.5, back_m=-0.5, on_route=True)
 """Default red-line corridor: narrow (a stop line of the next lane must not show), on the
 route (the stop line of a lane the route does not take, the crossing road's seen from
-inside a junction, asks for nothing), from 0.5 m to 3.5 m beyond the bumper. Stop lines are drawn 1 m thick about the line the
-red-light rule counts, so this sees the far half of a line whose middle lies 0-4 m
-ahead of the bumper (the teacher, like the expert, stops about 1.5 m before it), and
+inside a junction, asks for nothing), from 0.5 m to 3.5 m beyond the bumper. Stop lines
+are drawn 1 m thick about the line the red-light rule counts, so this sees the far half
+of a line whose middle lies 0-4 m ahead of the bumper (the teacher, like the expert, stops about 1.5 m before it), and
 nothing of a line the bumper is already past: standing on a line it has crossed helps
 nothing, and on longest6 route 22 the first guard (which counted lines up to 0.5 m
 behind the bumper) held the car over its own stop line until the route ended blocked."""
@@ -102,17 +108,12 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
     and its distance from the path. The path is extended straight along its last segment
     to ``reach_m``; with no waypoints, or a plan shorter than 0.5 m, it runs straight ahead."""
     pts = np.asarray(points, np.float64).reshape(-1, 2)
-    path = np.zeros((1, 2))
+    path = np.array([[0.0, 0.0], [1.0, 0.0]])  # straight ahead
     if waypoints is not None:
-        wp = np.asarray(waypoints, np.float64).reshape(-1, 2)
-        steps = np.linalg.norm(np.diff(np.vstack([path, wp]), axis=0), axis=1)
-        keep = np.cumsum(steps) > 0.0
+        plan = np.vstack([np.zeros((1, 2)), np.asarray(waypoints, np.float64).reshape(-1, 2)])
+        steps = np.linalg.norm(np.diff(plan, axis=0), axis=1)
         if steps.sum() >= 0.5:
-            path = np.vstack([path, wp[keep]])
-            steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-            path = path[np.concatenate([[True], steps > 1e-6])]
-    if len(path) == 1:
-        path = np.array([[0.0, 0.0], [1.0, 0.0]])
+            path = plan[np.concatenate([[True], steps > 1e-6])]  # without repeated points
     length = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
     if length < reach_m:
         direction = path[-1] - path[-2]
@@ -164,7 +165,7 @@ class BevGuard:
             reach = self.bumper_m + corridor.ahead_m + corridor.half_width_m
             window = corridor_slices(self.size_px, self.pixels_per_meter, offset, 0.0, reach, reach)
             self._checks.append((reason, kept.index(channel), threshold, corridor, window))
-        self._centre_row, self._centre_col = self.size_px - offset - 0.5, self.size_px / 2.0 - 0.5
+        self._centre_row, self._centre_col = _ego_pixel(self.size_px, offset)
         self._route = kept.index(ROUTE) if ROUTE in kept else None
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False) -> str | None:

@@ -48,6 +48,7 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
         guard = {"pedestrians": {}, "red_lights": {}}
     if not isinstance(guard, Mapping) or set(guard) - {"pedestrians", "red_lights", "vehicles"}:
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys 'pedestrians', 'red_lights', 'vehicles'")
+    names = [f.name for f in dataclasses.fields(Corridor)]
     corridors = {}
     for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR)):
         fields = guard.get(key)
@@ -56,7 +57,6 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
             continue
         if not isinstance(fields, Mapping):
             raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of Corridor fields")
-        names = [f.name for f in dataclasses.fields(Corridor)]
         unknown = set(fields) - set(names)
         if unknown:
             raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected {', '.join(names)}")
