@@ -241,3 +241,30 @@ def test_world_is_deterministic():
     np.testing.assert_array_equal(a.traffic.xy, b.traffic.xy)
     np.testing.assert_array_equal(a.pedestrians.xy, b.pedestrians.xy)
     np.testing.assert_array_equal(a.ego, b.ego)
+
+
+def test_a_pedestrian_keeps_out_of_an_ego_box_and_walks_out_of_one_it_was_put_in():
+    from cat_gym.world.pedestrians import EGO_CLEARANCE_M, Pedestrians
+
+    from town_fixture import straight_town
+
+    ego = np.array([[50.0, -1.75, 0.0, 0.0, 4.0, 2.0]])  # x, y, yaw, speed, length, width
+    reach_x, reach_y = 2.0 + EGO_CLEARANCE_M, 1.0 + EGO_CLEARANCE_M  # the inflated box, ego frame
+    rng = np.random.default_rng(0)
+    pd = Pedestrians(straight_town())
+    pd.reset(rng, 1, 1000)
+    # from the kerb side towards the ego's front: it stops at the margin and, after 2 s, turns back
+    pd.send_across(0, np.array([52.5, -1.75 - 4.0]), np.array([52.5, -1.75 + 4.0]), 1.0)
+    lateral = []
+    for _ in range(60):
+        pd.step(rng, np.zeros(0, np.uint8), egos=ego)
+        lateral.append(pd.xy[0, 1] + 1.75)
+    assert min(lateral) < -reach_y + 0.2 and max(np.abs(lateral)) < 4.01  # it came up to the margin ...
+    assert all(y <= -reach_y for y in lateral)  # ... never into it
+    assert lateral[-1] < lateral[30] - 1.0  # and walked back
+    # put inside the margin (0.1 m deep, as a braking car rolling on does), a slow pedestrian walks out
+    pd.send_across(0, np.array([50.0 + reach_x - 0.1, -1.75 - reach_y + 0.2]), np.array([50.0 + reach_x - 0.1, -1.75 - 4.0]), 0.3)
+    start = pd.xy[0].copy()
+    for _ in range(50):
+        pd.step(rng, np.zeros(0, np.uint8), egos=ego)
+    assert np.linalg.norm(pd.xy[0] - start) > 1.0

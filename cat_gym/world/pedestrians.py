@@ -160,13 +160,28 @@ _NO_EGOS = np.zeros((0, 6))
 
 
 @numba.njit(cache=True)
-def _in_ego_box(x, y, egos):
+def _ego_box_depth(x, y, egos):
+    """How deep (m) the point lies inside the deepest ego box inflated by ``EGO_CLEARANCE_M``
+    (the smaller of its two margins); negative outside every box."""
+    deepest = -np.inf
     for e in range(egos.shape[0]):
         dx, dy = x - egos[e, 0], y - egos[e, 1]
         c, s = np.cos(egos[e, 2]), np.sin(egos[e, 2])
-        if abs(c * dx + s * dy) <= 0.5 * egos[e, 4] + EGO_CLEARANCE_M and abs(-s * dx + c * dy) <= 0.5 * egos[e, 5] + EGO_CLEARANCE_M:
-            return True
-    return False
+        depth = min(0.5 * egos[e, 4] + EGO_CLEARANCE_M - abs(c * dx + s * dy), 0.5 * egos[e, 5] + EGO_CLEARANCE_M - abs(-s * dx + c * dy))
+        deepest = max(deepest, depth)
+    return deepest
+
+
+@numba.njit(cache=True)
+def _step_blocked(x0, y0, x1, y1, egos):
+    """Whether a step from (x0, y0) to (x1, y1) goes into an ego's inflated box. A step that
+    starts inside one is blocked only when it goes deeper: a pedestrian whom an ego's own
+    motion has put inside its margin (a braking car rolling on) walks out of it, or along
+    it, instead of standing there until the ego leaves (before 2026-12-17 every step
+    still inside the box was blocked, so a slow pedestrian whose step was shorter than
+    its depth stood, turning back every 2 s, for as long as the ego stayed)."""
+    depth = _ego_box_depth(x1, y1, egos)
+    return depth >= 0.0 and depth > _ego_box_depth(x0, y0, egos)
 
 
 @numba.njit(cache=True)
@@ -185,8 +200,10 @@ def _pedestrian_step(seg, progress, speed, walk_speed, offset, waiting, next_seg
                 waiting[i] = False
         if crossing[i]:
             length = max(np.hypot(cross_to[i, 0] - cross_from[i, 0], cross_to[i, 1] - cross_from[i, 1]), 1e-6)
+            f0 = min(max(cross_progress[i], 0.0), 1.0)
             f = min(cross_progress[i] + speed[i] * dt / length, 1.0)
-            if _in_ego_box(cross_from[i, 0] + (cross_to[i, 0] - cross_from[i, 0]) * f, cross_from[i, 1] + (cross_to[i, 1] - cross_from[i, 1]) * f, egos):
+            if _step_blocked(cross_from[i, 0] + (cross_to[i, 0] - cross_from[i, 0]) * f0, cross_from[i, 1] + (cross_to[i, 1] - cross_from[i, 1]) * f0,
+                             cross_from[i, 0] + (cross_to[i, 0] - cross_from[i, 0]) * f, cross_from[i, 1] + (cross_to[i, 1] - cross_from[i, 1]) * f, egos):
                 # an ego stands in the way: wait, and after a while turn back
                 blocked_s[i] += dt
                 if blocked_s[i] > TURN_BACK_AFTER_S:
@@ -231,7 +248,8 @@ def _pedestrian_step(seg, progress, speed, walk_speed, offset, waiting, next_seg
         # (sidewalk paths too: an ego on the sidewalk, or a path that cuts a corner)
         g = seg[i]
         ahead = progress[i] + speed[i] * dt
-        if _in_ego_box(p0[g, 0] + seg_dir[g, 0] * ahead + seg_normal[g, 0] * offset[i], p0[g, 1] + seg_dir[g, 1] * ahead + seg_normal[g, 1] * offset[i], egos):
+        if _step_blocked(p0[g, 0] + seg_dir[g, 0] * progress[i] + seg_normal[g, 0] * offset[i], p0[g, 1] + seg_dir[g, 1] * progress[i] + seg_normal[g, 1] * offset[i],
+                         p0[g, 0] + seg_dir[g, 0] * ahead + seg_normal[g, 0] * offset[i], p0[g, 1] + seg_dir[g, 1] * ahead + seg_normal[g, 1] * offset[i], egos):
             blocked_s[i] += dt
             if blocked_s[i] > TURN_BACK_AFTER_S:
                 # walk back to the start of the path piece, then on from the nearest sidewalk
