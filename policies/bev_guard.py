@@ -38,9 +38,13 @@ PEDESTRIANS_NOW = BEV_CHANNEL_NAMES.index("pedestrians_t0")
 LIGHTS_NOW = BEV_CHANNEL_NAMES.index("lights_t0")
 ROUTE = BEV_CHANNEL_NAMES.index("route")
 RED_VALUE = LIGHT_VALUES[LIGHT_RED]
+GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead")
+"""What ``BevGuard`` may answer (None: no stop)."""
+GUARD_BRAKES = ("vehicle_ahead",)
+"""The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
 
 
-def _ego_pixel(size_px: int, ego_offset_px: int) -> tuple[float, float]:
+def ego_pixel(size_px: int, ego_offset_px: int) -> tuple[float, float]:
     """(row, col) of the ego centre in pixel-centre coordinates (``cat_gym.sensors.bev``)."""
     return size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
 
@@ -54,7 +58,7 @@ def corridor_slices(size_px: int, pixels_per_meter: float, ego_offset_px: int, x
     if not (x_to_m >= x_from_m and half_width_m >= 0.0):
         raise ValueError(f"empty corridor: x from {x_from_m} to {x_to_m}, half width {half_width_m}")
     ppm = float(pixels_per_meter)
-    centre_row, centre_col = _ego_pixel(size_px, ego_offset_px)
+    centre_row, centre_col = ego_pixel(size_px, ego_offset_px)
     row0 = max(0, math.ceil(centre_row - ppm * x_to_m))
     row1 = min(size_px - 1, math.floor(centre_row - ppm * x_from_m))
     col0 = max(0, math.ceil(centre_col - ppm * half_width_m))
@@ -73,16 +77,27 @@ class Corridor:
     back_m: float = 0.0
     on_route: bool = False
     """Count only the pixels that the BEV's route channel also covers (where it has one)."""
+    decel_mps2: float = 0.0
+    """When > 0, the corridor reaches further by the distance to stop from the ego's speed
+    at this deceleration (v^2 / 2 decel)."""
+    min_speed_mps: float = 0.0
+    """Watched only at this speed or more."""
+
+    def reach_m(self, speed_mps: float = 0.0) -> float:
+        """How far beyond the bumper the corridor reaches at ``speed_mps``."""
+        return self.ahead_m + (speed_mps * speed_mps / (2.0 * self.decel_mps2) if self.decel_mps2 > 0.0 else 0.0)
 
     def __post_init__(self):
         if type(self.on_route) is not bool:
             raise ValueError(f"on_route={self.on_route!r} is invalid: expected true or false")
-        for name in ("ahead_m", "half_width_m", "back_m"):
+        for name in ("ahead_m", "half_width_m", "back_m", "decel_mps2", "min_speed_mps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres")
-        if not (self.ahead_m >= 0.0 and self.half_width_m >= 0.0 and self.ahead_m + self.back_m > 0.0):
-            raise ValueError(f"{self} is invalid: expected ahead_m >= 0, half_width_m >= 0 and ahead_m + back_m > 0")
+        if not (self.ahead_m >= 0.0 and self.half_width_m >= 0.0 and self.ahead_m + self.back_m > 0.0
+                and self.decel_mps2 >= 0.0 and self.min_speed_mps >= 0.0):
+            raise ValueError(f"{self} is invalid: expected ahead_m >= 0, half_width_m >= 0, ahead_m + back_m > 0, "
+                             "decel_mps2 >= 0 and min_speed_mps >= 0")
 
 
 PEDESTRIAN_CORRIDOR = Corridor(ahead_m=2.0, half_width_m=0.5 * EGO_WIDTH_M + 0.3)
@@ -96,6 +111,16 @@ of a line whose middle lies 0-4 m ahead of the bumper (the teacher, like the exp
 nothing of a line the bumper is already past: standing on a line it has crossed helps
 nothing, and on longest6 route 22 the first guard (which counted lines up to 0.5 m
 behind the bumper) held the car over its own stop line until the route ended blocked."""
+MAX_GUARD_SPEED_MPS = 12.0
+"""The fastest speed a speed-dependent corridor's pixels are looked for at (the shared
+controller's limit is 35 km/h, 9.7 m/s)."""
+VEHICLE_AHEAD_CORRIDOR = Corridor(ahead_m=1.0, half_width_m=0.5 * EGO_WIDTH_M + 0.2, decel_mps2=3.0, min_speed_mps=1.0)
+"""Default corridor for vehicles ahead of a moving ego (optional, ``vehicles_ahead``): 1 m
+plus the distance to stop at 3 m/s^2 beyond the bumper, the ego's width and 0.2 m either
+side, at 1 m/s or more and not while creeping (standing, the creep rule must still be
+able to free a deadlock). A hit is a plain brake, not a hold. Why: on longest6 the
+eighth teacher drove into bicycles (1.8 x 0.7 m, a 2 x 5 pixel box in the cpu BEV)
+standing in its lane at up to 8 m/s without its brake classifier stirring."""
 VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
 """Default vehicle corridor, watched only while the controller creeps (or is about to):
 1.5 m beyond the bumper, the ego's width and 0.2 m either side. The expert's creep, too,
@@ -131,7 +156,7 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
 
 class BevGuard:
     """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
-    (only asked while creeping) or None.
+    (only asked while creeping), ``"vehicle_ahead"`` (only asked while moving, not creeping) or None.
 
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
@@ -142,13 +167,13 @@ class BevGuard:
     Args:
         bev_channels, bev_size, pixels_per_meter: the BEV the agent observes (its model's
             ``env_settings``).
-        pedestrians, red_lights, vehicles: the corridors to watch (None: not watched);
-            vehicles only while creeping.
+        pedestrians, red_lights, vehicles, vehicles_ahead: the corridors to watch (None:
+            not watched); vehicles only while creeping, vehicles_ahead only while not.
     """
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
-                 vehicles: Corridor | None = None):
+                 vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = None):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]
@@ -158,26 +183,33 @@ class BevGuard:
         self._checks: list[tuple[str, int, int, Corridor, tuple[slice, slice]]] = []
         for reason, corridor, channel, threshold in (("pedestrian", pedestrians, PEDESTRIANS_NOW, 1),
                                                      ("red_light", red_lights, LIGHTS_NOW, RED_VALUE),
-                                                     ("vehicle", vehicles, VEHICLES_NOW, 1)):
+                                                     ("vehicle", vehicles, VEHICLES_NOW, 1),
+                                                     ("vehicle_ahead", vehicles_ahead, VEHICLES_NOW, 1)):
             if corridor is None:
                 continue
             # the pixels any path could bring into the corridor: within reach of the bumper, ahead of the rear axle
-            reach = self.bumper_m + corridor.ahead_m + corridor.half_width_m
+            reach = self.bumper_m + corridor.reach_m(MAX_GUARD_SPEED_MPS) + corridor.half_width_m
             window = corridor_slices(self.size_px, self.pixels_per_meter, offset, 0.0, reach, reach)
             self._checks.append((reason, kept.index(channel), threshold, corridor, window))
-        self._centre_row, self._centre_col = _ego_pixel(self.size_px, offset)
+        self._centre_row, self._centre_col = ego_pixel(self.size_px, offset)
         self._route = kept.index(ROUTE) if ROUTE in kept else None
 
-    def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False) -> str | None:
+    def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
+                 speed_mps: float = 0.0) -> str | None:
         """The first watched corridor with a hit in ``bev`` (C, H, W) uint8 along the plan
         ``waypoints`` (K, 2) ego-frame (None: straight ahead), or None. ``creeping``: the
-        controller creeps (or will this tick), so the vehicle corridor is watched too."""
+        controller creeps (or will this tick), so the vehicle corridor is watched too, and
+        the vehicles-ahead corridor is not. ``speed_mps``: the ego's speed (the
+        vehicles-ahead corridor's length and minimum speed)."""
         bev = np.asarray(bev)
         if bev.ndim != 3 or bev.shape[1:] != (self.size_px, self.size_px):
             raise ValueError(f"bev must be (C, {self.size_px}, {self.size_px}), got shape {bev.shape}")
         for reason, channel, threshold, corridor, (rows, cols) in self._checks:
-            if reason == "vehicle" and not creeping:
+            if (reason == "vehicle" and not creeping) or (reason == "vehicle_ahead" and creeping):
                 continue
+            if speed_mps < corridor.min_speed_mps:
+                continue
+            ahead = corridor.reach_m(min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS))
             hits = bev[channel, rows, cols] >= threshold
             if corridor.on_route and self._route is not None:
                 hits &= bev[self._route, rows, cols] > 0
@@ -186,8 +218,8 @@ class BevGuard:
                 continue
             x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
             y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
-            arc, off = path_coordinates(np.stack([x, y], axis=1), waypoints, self.bumper_m + corridor.ahead_m)
-            inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + corridor.ahead_m)
+            arc, off = path_coordinates(np.stack([x, y], axis=1), waypoints, self.bumper_m + ahead)
+            inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + ahead)
             if inside.any():
                 return reason
         return None

@@ -114,10 +114,23 @@ class WaypointController:
         stopped = self._stopped_s + self.dt_s if speed_mps < 0.1 else 0.0
         return self._creep_left_s > 0.0 or stopped > self.creep_after_s
 
-    def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False, hold: bool = False) -> np.ndarray:
+    def aim_point_index(self, waypoints: np.ndarray) -> int:
+        """The index of the waypoint that ``control`` steers at: ``aim_index``, or the last
+        one when that lies closer than ``min_aim_m`` (a short plan)."""
+        wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+        index = min(self.aim_index, len(wp) - 1)
+        return index if np.hypot(*wp[index]) >= self.min_aim_m else len(wp) - 1
+
+    def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False, hold: bool = False,
+                pause: bool = False) -> np.ndarray:
         """``brake``: the agent's own wish to stop (a brake classifier): full brake whatever the
         waypoints say, except while creeping (the creep rule still frees a car that stands too long).
-        ``hold``: a stop that not even the creep rule overrides (it ends a creep and restarts its wait)."""
+        ``hold``: a stop that not even the creep rule overrides (it ends a creep and restarts its wait).
+        ``pause``: a stop that the creep rule does not override either, but the time stood
+        keeps counting through it: once it ends, a car that has stood long enough creeps
+        at once (a red stop line: traffic lights are green for 10 s, less than the wait,
+        so a wait restarted on every red would never let a car creep out of a deadlock at
+        a signalised junction)."""
         wp = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
         if wp.shape[0] < 2 or not np.isfinite(wp).all():
             raise ValueError(f"waypoints must be a finite (N >= 2, 2) array, got shape {np.shape(waypoints)}")
@@ -129,15 +142,15 @@ class WaypointController:
             self._stopped_s = 0.0
         if hold:
             self._creep_left_s, self._stopped_s = 0.0, 0.0
+        elif pause:
+            self._creep_left_s = 0.0
         elif self._stopped_s > self.creep_after_s:
             self._creep_left_s, self._stopped_s = self.creep_for_s, 0.0
         if self._creep_left_s > 0.0:
             self._creep_left_s -= self.dt_s
             desired = max(desired, self.creep_speed_mps)
-        brake = bool(hold) or ((bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0)
-        aim = wp[min(self.aim_index, len(wp) - 1)]
-        if np.hypot(*aim) < self.min_aim_m:  # a short plan: aim at its end
-            aim = wp[-1]
+        brake = bool(hold) or bool(pause) or ((bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0)
+        aim = wp[self.aim_point_index(wp)]
         if self.lateral == "pursuit":
             steer_left = pursuit_steer_left(float(aim[0]), float(aim[1]), self.wheelbase_m, min_distance_m=0.5)
         else:

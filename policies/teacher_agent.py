@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from policies.bev_guard import GUARD_BRAKES, GUARD_REASONS
 from policies.controller import WaypointController
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_cpu_full.pt"
@@ -40,17 +41,19 @@ def load_teacher(path: str | os.PathLike):
 def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
     """The ``BevGuard`` of a ``guard`` argument (see ``TeacherAgent``) for a BEV of
     ``env_settings`` (``bev_channels``, ``bev_size``, ``pixels_per_meter``), or None."""
-    from policies.bev_guard import PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, VEHICLE_CORRIDOR, BevGuard, Corridor
+    from policies.bev_guard import PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR, BevGuard, Corridor
 
     if guard is None or guard is False:
         return None
     if guard is True:
         guard = {"pedestrians": {}, "red_lights": {}}
-    if not isinstance(guard, Mapping) or set(guard) - {"pedestrians", "red_lights", "vehicles"}:
-        raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys 'pedestrians', 'red_lights', 'vehicles'")
+    keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead")
+    if not isinstance(guard, Mapping) or set(guard) - set(keys):
+        raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
     names = [f.name for f in dataclasses.fields(Corridor)]
     corridors = {}
-    for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR)):
+    for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR),
+                         ("vehicles_ahead", VEHICLE_AHEAD_CORRIDOR)):
         fields = guard.get(key)
         if fields is None:
             corridors[key] = None
@@ -62,6 +65,24 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
             raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected {', '.join(names)}")
         corridors[key] = dataclasses.replace(default, **fields)
     return BevGuard(env_settings["bev_channels"], env_settings["bev_size"], env_settings["pixels_per_meter"], **corridors)
+
+
+def make_route_keeper(route_keeper: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
+    """The ``RouteKeeper`` of a ``route_keeper`` argument (see ``TeacherAgent``) for a BEV of
+    ``env_settings``, or None."""
+    from policies.route_keeper import RouteKeeper
+
+    if route_keeper is None or route_keeper is False:
+        return None
+    if route_keeper is True:
+        route_keeper = {}
+    if not isinstance(route_keeper, Mapping):
+        raise ValueError(f"route_keeper={route_keeper!r} is invalid: expected true, false, or a dict of RouteKeeper arguments")
+    names = ("max_offset_m", "band_m", "min_aim_m")
+    unknown = set(route_keeper) - set(names)
+    if unknown:
+        raise ValueError(f"route_keeper has unknown fields {sorted(unknown)}: expected {', '.join(names)}")
+    return RouteKeeper(env_settings["bev_channels"], env_settings["bev_size"], env_settings["pixels_per_meter"], **route_keeper)
 
 
 class TeacherAgent:
@@ -81,16 +102,32 @@ class TeacherAgent:
             makes the classifier's stop a ``hold``: the car creeps only past plans that stop.
         guard: a ``policies.bev_guard.BevGuard`` stop from the agent's own BEV (a pedestrian
             or a red stop line just ahead of the bumper, and while creeping a vehicle) as a
-            controller ``hold``: ``{"pedestrians": {...}, "red_lights": {...},
-            "vehicles": {...}}`` with ``Corridor`` fields (an
+            controller ``hold``, and a vehicle within stopping distance of a moving ego as
+            a plain brake: ``{"pedestrians": {...}, "red_lights": {...},
+            "vehicles": {...}, "vehicles_ahead": {...}}`` with ``Corridor`` fields (an
             empty dict takes the default corridor, ``None`` or a missing key watches
             nothing); ``True`` (the default since 2026-12-16) watches the default pedestrian
             and red-line corridors; None or False: no guard (as every teacher result
             recorded before, whose commands say ``"guard": false``).
+        guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``)
+            that make the controller ``pause`` instead of ``hold``: the same stop, but the
+            time stood keeps counting towards the creep rule. The default (since
+            2026-12-17) pauses at red stop lines: green lasts 10 s, less than the creep
+            rule's 20 s wait, so a wait restarted on every red never let the car creep
+            out of a deadlock at a signalised junction. ``[]``: every stop is a hold (as
+            in every guarded teacher result recorded before, whose commands say so).
+        route_keeper: a ``policies.route_keeper.RouteKeeper`` that moves the plan back
+            towards the route (read off the BEV's route channel) when the controller's aim
+            waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),
+            a dict of its arguments (``max_offset_m``, ``band_m``, ``min_aim_m``), or
+            None / False: the model's plan as it is (as in every teacher result recorded
+            before 2026-12-17, whose commands say ``"route_keeper": false``). On by default.
 
     After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2), the
     command head's probabilities ``command_probs`` (6,), with a brake classifier
-    ``brake_prob``, and with a guard ``guard`` (its reason to stop, or None).
+    ``brake_prob``, with a guard ``guard`` (its reason to stop, or None), and with a
+    route keeper ``route_offset_m`` (the model's aim point's distance from the route,
+    where it was measured; ``waypoints`` stay the model's, before the keeper's move).
     """
 
     name = "teacher"
@@ -98,7 +135,8 @@ class TeacherAgent:
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  brake_threshold: float | None = 0.5, creep_over_brake: bool = True,
-                 guard: bool | Mapping[str, Any] | None = True):
+                 guard: bool | Mapping[str, Any] | None = True, route_keeper: bool | Mapping[str, Any] | None = True,
+                 guard_pauses: Sequence[str] = ("red_light",)):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -122,6 +160,10 @@ class TeacherAgent:
         self.env_settings: dict[str, Any] = self.config.env_settings()
         self.controller = WaypointController(**dict(controller or {}))
         self.guard = make_guard(guard, self.env_settings)
+        self.route_keeper = make_route_keeper(route_keeper, self.env_settings)
+        if isinstance(guard_pauses, str) or not all(reason in GUARD_REASONS for reason in guard_pauses):
+            raise ValueError(f"guard_pauses={guard_pauses!r} is invalid: expected a list of {', '.join(GUARD_REASONS)}")
+        self.guard_pauses = frozenset(guard_pauses)
         self.info: dict[str, Any] = {}
 
     def dataset_settings(self) -> dict[str, Any]:
@@ -156,7 +198,19 @@ class TeacherAgent:
             self.info["brake_prob"] = float(torch.sigmoid(out["brake_logit"][0]))
             brake = self.brake_threshold is not None and self.info["brake_prob"] > self.brake_threshold
         hold = brake and not self.creep_over_brake
+        if self.route_keeper is not None:
+            waypoints, offset = self.route_keeper(obs["bev"], waypoints, self.controller.aim_point_index(waypoints))
+            if offset is not None:
+                self.info["route_offset_m"] = offset
+        pause = False
         if self.guard is not None:
-            self.info["guard"] = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(float(speed[0, 0])))
-            hold = hold or self.info["guard"] is not None
-        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=hold)
+            reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(float(speed[0, 0])), speed_mps=float(speed[0, 0]))
+            self.info["guard"] = reason
+            if reason in GUARD_BRAKES:  # a plain brake, as the classifier's
+                brake = True
+                hold = hold or not self.creep_over_brake
+            elif reason in self.guard_pauses:
+                pause = True
+            elif reason is not None:
+                hold = True
+        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=hold, pause=pause)

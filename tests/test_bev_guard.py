@@ -129,6 +129,29 @@ def test_a_vehicle_ahead_stops_only_a_creep(renderer):
     assert BevGuard("full", SIZE, PPM)(close, STRAIGHT, creeping=True) is None  # not watched by default
 
 
+def test_a_bicycle_within_stopping_distance_of_a_moving_ego_asks_for_a_brake(renderer):
+    from policies.bev_guard import VEHICLE_AHEAD_CORRIDOR
+
+    guard = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=VEHICLE_AHEAD_CORRIDOR)
+    ego = (50.0, -1.75, 0.0)
+
+    def bicycle(gap_m, dy=0.0):  # 1.8 x 0.7 m, its rear gap_m beyond the bumper
+        return renderer.render([snapshot(ego=ego, vehicles=[(ego[0] + BUMPER + gap_m + 0.9, ego[1] + dy, 0.0, 0.0, 0.0, 1.8, 0.7)])],
+                               route_ahead())
+
+    # at 8 m/s the corridor reaches 1 + 64 / 6 = 11.7 m beyond the bumper, at 2 m/s 1.7 m
+    assert guard(bicycle(10.0), STRAIGHT, speed_mps=8.0) == "vehicle_ahead"
+    assert guard(bicycle(13.0), STRAIGHT, speed_mps=8.0) is None
+    assert guard(bicycle(10.0), STRAIGHT, speed_mps=2.0) is None and guard(bicycle(1.2), STRAIGHT, speed_mps=2.0) == "vehicle_ahead"
+    assert guard(bicycle(0.5), STRAIGHT, speed_mps=0.5) is None  # below 1 m/s: standing, the creep rule decides
+    assert guard(bicycle(0.5), STRAIGHT, speed_mps=2.0, creeping=True) is None  # and while creeping
+    assert guard(bicycle(5.0, dy=3.5), STRAIGHT, speed_mps=8.0) is None  # the next lane
+    assert BevGuard("full", SIZE, PPM)(bicycle(5.0), STRAIGHT, speed_mps=8.0) is None  # not watched by default
+    assert VEHICLE_AHEAD_CORRIDOR.reach_m(8.0) == pytest.approx(1.0 + 64.0 / 6.0)
+    with pytest.raises(ValueError, match="decel_mps2"):
+        Corridor(ahead_m=1.0, half_width_m=1.0, decel_mps2=-1.0)
+
+
 def test_controller_says_when_it_will_creep():
     controller = WaypointController(creep_after_s=1.0, creep_for_s=0.5)
     stop = np.zeros((10, 2))

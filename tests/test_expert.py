@@ -138,6 +138,9 @@ def test_waypoint_controller_follows_straight_and_curved_waypoints():
     assert ctrl.control(stop, 5.0)[1] == -1.0
     with pytest.raises(ValueError):
         ctrl.control(np.full((10, 2), np.nan), 1.0)
+    assert ctrl.aim_point_index(straight) == 3  # the fourth waypoint ...
+    short = np.stack([np.linspace(0.1, 2.0, 10), np.zeros(10)], axis=1)
+    assert ctrl.aim_point_index(short) == 9  # ... or, when it lies within 1 m, the last
 
 
 def test_waypoint_controller_pure_pursuit_steers_the_bicycle_onto_the_aim_point():
@@ -179,6 +182,12 @@ def test_waypoint_controller_brakes_when_told_except_while_creeping():
     assert max(held) == -1.0  # a hold is never crept over
     stop = np.zeros((10, 2))  # a plan that stays: the creep rule still frees it once the hold ends
     assert max(ctrl.control(stop, speed_mps=0.0)[1] for _ in range(20)) > 0.0
+    # a hold restarts the wait; a pause is not crept over either, but the time stood counts through it
+    for pause, first_creep in ((False, 10), (True, 0)):
+        ctrl.reset()
+        assert max(ctrl.control(stop, speed_mps=0.0, hold=not pause, pause=pause)[1] for _ in range(20)) == -1.0
+        after = [ctrl.control(stop, speed_mps=0.0)[1] for _ in range(20)]
+        assert int(np.argmax(np.array(after) > 0.0)) == first_creep, (pause, after)
 
 
 def test_pid_windowed_integral():

@@ -409,10 +409,16 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     assert only_red.act(None, pedestrian)[1] > 0.0 and only_red.act(None, red)[1] == -1.0
     short = TeacherAgent(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
     assert short.act(None, pedestrian)[1] > 0.0  # the pedestrian is beyond a 0.3 m corridor
-    # the guard's stop is a hold: a classifier that says stop no longer creeps towards the red line
-    stop = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=True)
+    # the guard's stop (a hold, or by default at red lines a pause): a classifier that says stop no longer
+    # creeps over the red line; once the line goes, a pause has counted the 25 s stood, a hold has not
     standing = dict(red, speed=np.array([0.0], np.float32))
-    assert max(stop.act(None, standing)[1] for _ in range(250)) == -1.0
+    cleared = dict(standing, bev=obs["bev"])
+    for pauses, creeps_at_once in (((), False), (["red_light"], True)):  # (the default pauses at red lines)
+        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=True, guard_pauses=pauses)
+        assert max(agent.act(None, standing)[1] for _ in range(250)) == -1.0
+        assert (agent.act(None, cleared)[1] > 0.0) == creeps_at_once
+    with pytest.raises(ValueError, match="guard_pauses"):
+        TeacherAgent(checkpoint=go_path, guard_pauses=["red"])
     # a vehicle just ahead stops only a creep
     vehicle = dict(standing, bev=obs["bev"].copy())
     vehicle["bev"][6, rows, cols] = 255
@@ -420,9 +426,37 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
         agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=guard)
         assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
     assert TeacherAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
+    # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, not by default)
+    moving_vehicle = dict(vehicle, speed=np.array([3.0], np.float32))
+    ahead = TeacherAgent(checkpoint=go_path, guard={"vehicles_ahead": {}})
+    assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
+    assert TeacherAgent(checkpoint=go_path).act(None, moving_vehicle)[1] > 0.0
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes"):
         with pytest.raises(ValueError):
             TeacherAgent(checkpoint=go_path, guard=bad)
+
+
+def test_the_route_keeper_steers_a_plan_that_strays_from_the_route_back_towards_it(tmp_path):
+    go_path = _straight_ahead_checkpoint(tmp_path / "go.pt")
+    obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([4.0], np.float32)}
+    ahead = slice(0, 96 - 20)  # every row ahead of the ego (its centre is at row 75.5)
+    on_route, right = (dict(obs, bev=obs["bev"].copy()) for _ in range(2))
+    on_route["bev"][1, ahead, 44:52] = 255  # the route channel: a 3 m band about y = 0
+    right["bev"][1, ahead, 49:57] = 255  # ... about y = -2 m, right of the straight plan
+    kept = TeacherAgent(checkpoint=go_path, guard=False)  # on by default
+    plain = TeacherAgent(checkpoint=go_path, guard=False, route_keeper=False)
+    assert plain.route_keeper is None
+    steer_plain = plain.act(None, right)[0]
+    steer_kept = kept.act(None, right)[0]
+    assert abs(steer_plain) < 1e-6 and steer_kept > 0.05  # steer > 0 turns right, towards the route
+    assert abs(kept.info["route_offset_m"] - 2.0) < 0.3
+    np.testing.assert_allclose(kept.info["waypoints"][:, 1], 0.0, atol=1e-5)  # info keeps the model's plan
+    assert abs(TeacherAgent(checkpoint=go_path, guard=False, route_keeper=True).act(None, on_route)[0]) < 1e-6
+    wide = TeacherAgent(checkpoint=go_path, guard=False, route_keeper={"max_offset_m": 3.0})
+    assert abs(wide.act(None, right)[0]) < 1e-6  # 2 m is within its bound
+    for bad in ({"max_offset": 1.0}, {"max_offset_m": -1.0}, "yes"):
+        with pytest.raises(ValueError):
+            TeacherAgent(checkpoint=go_path, route_keeper=bad)
 
 
 def test_checkpoints_made_before_the_brake_classifier_load_without_it(tmp_path):

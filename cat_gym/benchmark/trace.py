@@ -8,7 +8,7 @@ each new infraction of a ``TRACED_KINDS`` kind, ``InfractionTrace`` writes one e
   against the route (degrees, left > 0) at that tick;
 * ``actor`` (collisions with a vehicle, another ego or a pedestrian): its position in
   the ego frame (metres, x forward, y left), its heading relative to the ego's
-  (degrees) and its speed;
+  (degrees) and its speed, and a vehicle's ``length_m`` and ``width_m``;
 * ``history``: the last ``seconds`` of ticks, oldest first: ``t``, ``speed``,
   ``steer`` and ``accel`` (the action), ``lateral_m``, ``heading_deg`` and every
   scalar and string of the agent's ``info`` (the teacher: ``brake_prob``, and its
@@ -102,6 +102,9 @@ def _actor(world, actor_id: int) -> dict[str, Any] | None:
             i = int(where[0])
             ex, ey = world_to_ego(group.pose[i, :2], x, y, yaw)
             speed = group.speed[i] if kind == "vehicle" else group.current_speed()[i]
-            return {"kind": kind, "id": actor_id, "x_m": round(float(ex), 2), "y_m": round(float(ey), 2),
-                    "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
+            entry = {"kind": kind, "id": actor_id, "x_m": round(float(ex), 2), "y_m": round(float(ey), 2),
+                     "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
+            if kind == "vehicle":  # a bicycle (1.8 x 0.7 m) is a few pixels of the cpu BEV
+                entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
+            return entry
     return None
