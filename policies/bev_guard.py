@@ -115,12 +115,14 @@ MAX_GUARD_SPEED_MPS = 12.0
 """The fastest speed a speed-dependent corridor's pixels are looked for at (the shared
 controller's limit is 35 km/h, 9.7 m/s)."""
 VEHICLE_AHEAD_CORRIDOR = Corridor(ahead_m=1.0, half_width_m=0.5 * EGO_WIDTH_M + 0.2, decel_mps2=3.0, min_speed_mps=1.0)
-"""Default corridor for vehicles ahead of a moving ego (optional, ``vehicles_ahead``): 1 m
+"""Default corridor for vehicles ahead of a moving ego (``vehicles_ahead``, watched by
+``TeacherAgent(guard=True)`` since 2026-12-17): 1 m
 plus the distance to stop at 3 m/s^2 beyond the bumper, the ego's width and 0.2 m either
 side, at 1 m/s or more and not while creeping (standing, the creep rule must still be
 able to free a deadlock). A hit is a plain brake, not a hold. Why: on longest6 the
 eighth teacher drove into bicycles (1.8 x 0.7 m, a 2 x 5 pixel box in the cpu BEV)
-standing in its lane at up to 8 m/s without its brake classifier stirring."""
+standing in its lane at up to 8 m/s without its brake classifier stirring; with this
+corridor, longest6 repetition 0 went 59.8 -> 67.5 (results/teacher_route_keeper/)."""
 VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
 """Default vehicle corridor, watched only while the controller creeps (or is about to):
 1.5 m beyond the bumper, the ego's width and 0.2 m either side. The expert's creep, too,
@@ -173,7 +175,7 @@ class BevGuard:
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
-                 vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = None):
+                 vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]

@@ -46,7 +46,7 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
     if guard is None or guard is False:
         return None
     if guard is True:
-        guard = {"pedestrians": {}, "red_lights": {}}
+        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}
     keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead")
     if not isinstance(guard, Mapping) or set(guard) - set(keys):
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
@@ -108,7 +108,9 @@ class TeacherAgent:
             empty dict takes the default corridor, ``None`` or a missing key watches
             nothing); ``True`` (the default since 2026-12-16) watches the default pedestrian
             and red-line corridors; None or False: no guard (as every teacher result
-            recorded before, whose commands say ``"guard": false``).
+            recorded before, whose commands say ``"guard": false``); since 2026-12-17 it
+            watches the vehicles-ahead corridor too (results recorded before with the
+            default guard say ``{"pedestrians": {}, "red_lights": {}}``).
         guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the
             time stood keeps counting towards the creep rule. The default (since

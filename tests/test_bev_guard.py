@@ -146,7 +146,8 @@ def test_a_bicycle_within_stopping_distance_of_a_moving_ego_asks_for_a_brake(ren
     assert guard(bicycle(0.5), STRAIGHT, speed_mps=0.5) is None  # below 1 m/s: standing, the creep rule decides
     assert guard(bicycle(0.5), STRAIGHT, speed_mps=2.0, creeping=True) is None  # and while creeping
     assert guard(bicycle(5.0, dy=3.5), STRAIGHT, speed_mps=8.0) is None  # the next lane
-    assert BevGuard("full", SIZE, PPM)(bicycle(5.0), STRAIGHT, speed_mps=8.0) is None  # not watched by default
+    assert BevGuard("full", SIZE, PPM)(bicycle(5.0), STRAIGHT, speed_mps=8.0) == "vehicle_ahead"  # watched by default
+    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(bicycle(5.0), STRAIGHT, speed_mps=8.0) is None
     assert VEHICLE_AHEAD_CORRIDOR.reach_m(8.0) == pytest.approx(1.0 + 64.0 / 6.0)
     with pytest.raises(ValueError, match="decel_mps2"):
         Corridor(ahead_m=1.0, half_width_m=1.0, decel_mps2=-1.0)

@@ -426,11 +426,11 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
         agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=guard)
         assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
     assert TeacherAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
-    # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, not by default)
+    # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, watched by default)
     moving_vehicle = dict(vehicle, speed=np.array([3.0], np.float32))
-    ahead = TeacherAgent(checkpoint=go_path, guard={"vehicles_ahead": {}})
+    ahead = TeacherAgent(checkpoint=go_path)
     assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
-    assert TeacherAgent(checkpoint=go_path).act(None, moving_vehicle)[1] > 0.0
+    assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes"):
         with pytest.raises(ValueError):
             TeacherAgent(checkpoint=go_path, guard=bad)
