@@ -75,6 +75,11 @@ def make_route_keeper(route_keeper: bool | Mapping[str, Any] | None, env_setting
     if route_keeper is None or route_keeper is False:
         return None
     if route_keeper is True:
+        from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+        from policies.bev_guard import ROUTE
+
+        if ROUTE not in BEV_CHANNEL_PRESETS.get(env_settings["bev_channels"], (ROUTE,)):
+            return None  # the default on a BEV without a route channel (basic): nothing to keep to
         route_keeper = {}
     if not isinstance(route_keeper, Mapping):
         raise ValueError(f"route_keeper={route_keeper!r} is invalid: expected true, false, or a dict of RouteKeeper arguments")
@@ -123,7 +128,8 @@ class TeacherAgent:
             waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),
             a dict of its arguments (``max_offset_m``, ``band_m``, ``min_aim_m``), or
             None / False: the model's plan as it is (as in every teacher result recorded
-            before 2026-12-17, whose commands say ``"route_keeper": false``). On by default.
+            before 2026-12-17, whose commands say ``"route_keeper": false``). On by default;
+            ``True`` on a BEV without a route channel (``basic``) keeps nothing, a dict raises.
 
     After each ``act``, ``info`` holds the chosen branch's ``waypoints`` (10, 2), the
     command head's probabilities ``command_probs`` (6,), with a brake classifier

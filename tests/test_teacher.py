@@ -457,6 +457,12 @@ def test_the_route_keeper_steers_a_plan_that_strays_from_the_route_back_towards_
     for bad in ({"max_offset": 1.0}, {"max_offset_m": -1.0}, "yes"):
         with pytest.raises(ValueError):
             TeacherAgent(checkpoint=go_path, route_keeper=bad)
+    from policies.teacher_agent import make_route_keeper
+
+    basic = {"bev_channels": "basic", "bev_size": 96, "pixels_per_meter": 2.5}  # no route channel
+    assert make_route_keeper(True, basic) is None  # the default keeps nothing there
+    with pytest.raises(ValueError, match="route channel"):
+        make_route_keeper({"max_offset_m": 0.5}, basic)
 
 
 def test_checkpoints_made_before_the_brake_classifier_load_without_it(tmp_path):
