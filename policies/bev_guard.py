@@ -44,6 +44,14 @@ GUARD_BRAKES = ("vehicle_ahead",)
 """The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
 
 
+def route_channel(bev_channels: str) -> int | None:
+    """The index of the route channel in a BEV of the ``bev_channels`` preset, or None (``basic``)."""
+    if bev_channels not in BEV_CHANNEL_PRESETS:
+        raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
+    kept = BEV_CHANNEL_PRESETS[bev_channels]
+    return kept.index(ROUTE) if ROUTE in kept else None
+
+
 def ego_pixel(size_px: int, ego_offset_px: int) -> tuple[float, float]:
     """(row, col) of the ego centre in pixel-centre coordinates (``cat_gym.sensors.bev``)."""
     return size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
@@ -182,19 +190,20 @@ class BevGuard:
         self.size_px, self.pixels_per_meter = int(bev_size), float(pixels_per_meter)
         offset = bev_ego_offset_px(self.size_px)
         self.bumper_m = 0.5 * EGO_LENGTH_M
-        self._checks: list[tuple[str, int, int, Corridor, tuple[slice, slice]]] = []
-        for reason, corridor, channel, threshold in (("pedestrian", pedestrians, PEDESTRIANS_NOW, 1),
-                                                     ("red_light", red_lights, LIGHTS_NOW, RED_VALUE),
-                                                     ("vehicle", vehicles, VEHICLES_NOW, 1),
-                                                     ("vehicle_ahead", vehicles_ahead, VEHICLES_NOW, 1)):
+        # (reason, channel, threshold, corridor, when creeping: None = always, True = only then, False = never, window)
+        self._checks: list[tuple[str, int, int, Corridor, bool | None, tuple[slice, slice]]] = []
+        for reason, corridor, channel, threshold, creeping in (("pedestrian", pedestrians, PEDESTRIANS_NOW, 1, None),
+                                                               ("red_light", red_lights, LIGHTS_NOW, RED_VALUE, None),
+                                                               ("vehicle", vehicles, VEHICLES_NOW, 1, True),
+                                                               ("vehicle_ahead", vehicles_ahead, VEHICLES_NOW, 1, False)):
             if corridor is None:
                 continue
             # the pixels any path could bring into the corridor: within reach of the bumper, ahead of the rear axle
             reach = self.bumper_m + corridor.reach_m(MAX_GUARD_SPEED_MPS) + corridor.half_width_m
             window = corridor_slices(self.size_px, self.pixels_per_meter, offset, 0.0, reach, reach)
-            self._checks.append((reason, kept.index(channel), threshold, corridor, window))
+            self._checks.append((reason, kept.index(channel), threshold, corridor, creeping, window))
         self._centre_row, self._centre_col = ego_pixel(self.size_px, offset)
-        self._route = kept.index(ROUTE) if ROUTE in kept else None
+        self._route = route_channel(bev_channels)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
                  speed_mps: float = 0.0) -> str | None:
@@ -206,8 +215,8 @@ class BevGuard:
         bev = np.asarray(bev)
         if bev.ndim != 3 or bev.shape[1:] != (self.size_px, self.size_px):
             raise ValueError(f"bev must be (C, {self.size_px}, {self.size_px}), got shape {bev.shape}")
-        for reason, channel, threshold, corridor, (rows, cols) in self._checks:
-            if (reason == "vehicle" and not creeping) or (reason == "vehicle_ahead" and creeping):
+        for reason, channel, threshold, corridor, when_creeping, (rows, cols) in self._checks:
+            if when_creeping is not None and when_creeping != creeping:
                 continue
             if speed_mps < corridor.min_speed_mps:
                 continue

@@ -26,8 +26,8 @@ import math
 import numpy as np
 
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, ROUTE_WIDTH_M
-from policies.bev_guard import ROUTE, ego_pixel
+from cat_gym.sensors.bev import ROUTE_WIDTH_M
+from policies.bev_guard import ego_pixel, route_channel
 
 
 class RouteKeeper:
@@ -43,17 +43,14 @@ class RouteKeeper:
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float, max_offset_m: float = 0.5,
                  band_m: float = 0.5, min_aim_m: float = 1.0):
-        if bev_channels not in BEV_CHANNEL_PRESETS:
-            raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
-        kept = BEV_CHANNEL_PRESETS[bev_channels]
-        if ROUTE not in kept:
+        self._route = route_channel(bev_channels)
+        if self._route is None:
             raise ValueError(f"the route keeper reads the BEV's route channel, which the {bev_channels!r} BEV does not have")
         for name, value, low in (("max_offset_m", max_offset_m, 0.0), ("band_m", band_m, 1e-6), ("min_aim_m", min_aim_m, 0.0)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < low:
                 raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres >= {low:g}")
         self.max_offset_m, self.band_m, self.min_aim_m = float(max_offset_m), float(band_m), float(min_aim_m)
         self.size_px, self.pixels_per_meter = int(bev_size), float(pixels_per_meter)
-        self._route = kept.index(ROUTE)
         centre_row, centre_col = ego_pixel(self.size_px, bev_ego_offset_px(self.size_px))
         rows, cols = np.mgrid[0:self.size_px, 0:self.size_px]
         self._x = (centre_row - rows) / self.pixels_per_meter  # ego frame of every pixel centre: x forward

@@ -75,10 +75,9 @@ def make_route_keeper(route_keeper: bool | Mapping[str, Any] | None, env_setting
     if route_keeper is None or route_keeper is False:
         return None
     if route_keeper is True:
-        from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
-        from policies.bev_guard import ROUTE
+        from policies.bev_guard import route_channel
 
-        if ROUTE not in BEV_CHANNEL_PRESETS.get(env_settings["bev_channels"], (ROUTE,)):
+        if route_channel(env_settings["bev_channels"]) is None:
             return None  # the default on a BEV without a route channel (basic): nothing to keep to
         route_keeper = {}
     if not isinstance(route_keeper, Mapping):
@@ -198,6 +197,7 @@ class TeacherAgent:
         speed = torch.as_tensor(np.asarray(obs["speed"], np.float32).reshape(1, 1))
         goal = torch.as_tensor(np.asarray(obs["goal"], np.float32).reshape(1, 2))
         command = int(obs["command"])
+        speed_mps = float(speed[0, 0])
         out = self.model(bev, speed, goal)
         waypoints = out["waypoints"][0, command].numpy().astype(np.float64)
         self.info = {"waypoints": waypoints, "command_probs": torch.sigmoid(out["command_logits"][0]).numpy()}
@@ -212,7 +212,7 @@ class TeacherAgent:
                 self.info["route_offset_m"] = offset
         pause = False
         if self.guard is not None:
-            reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(float(speed[0, 0])), speed_mps=float(speed[0, 0]))
+            reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(speed_mps), speed_mps=speed_mps)
             self.info["guard"] = reason
             if reason in GUARD_BRAKES:  # a plain brake, as the classifier's
                 brake = True
@@ -221,4 +221,4 @@ class TeacherAgent:
                 pause = True
             elif reason is not None:
                 hold = True
-        return self.controller.control(waypoints, float(speed[0, 0]), brake=brake, hold=hold, pause=pause)
+        return self.controller.control(waypoints, speed_mps, brake=brake, hold=hold, pause=pause)
