@@ -129,6 +129,7 @@ def test_the_recorded_command_repeats_routes_and_agent_arguments():
 def test_trace_writes_the_context_of_each_counted_infraction(tmp_path):
     """The blind route follower runs a red light and into actors on quick route 0: each gets a trace entry."""
     from cat_gym.benchmark.trace import TRACE, TRACED_KINDS
+    from cat_gym.world.vehicles import WHY_NAMES
 
     cfg = EvalConfig(agent="route_follower", suite="quick", routes=[0], out=str(tmp_path / "ev"), trace=True)
     results = evaluate(cfg, progress=False)
@@ -136,6 +137,7 @@ def test_trace_writes_the_context_of_each_counted_infraction(tmp_path):
     entries = [json.loads(line) for line in (tmp_path / "ev" / TRACE).read_text().splitlines()]
     assert counted and [e["infraction"] for e in entries] == counted
     assert "--trace" in results["command"] and "trace" not in results["routes"][0]
+    vehicles = 0
     for entry in entries:
         assert entry["route"] == "quick/0000_Town02" and entry["repetition"] == 0
         assert 0 < len(entry["history"]) <= 30 and entry["history"][-1]["t"] == pytest.approx(entry["infraction"]["t"])
@@ -144,6 +146,10 @@ def test_trace_writes_the_context_of_each_counted_infraction(tmp_path):
             actor = entry["actor"]
             assert actor["kind"] == entry["infraction"]["kind"] and actor["id"] == entry["infraction"]["actor_id"]
             assert abs(actor["x_m"]) < 10.0 and abs(actor["y_m"]) < 10.0  # touching the ego
+            if actor["kind"] == "vehicle":
+                assert actor["why"] in WHY_NAMES and actor["length_m"] > actor["width_m"] > 0
+                vehicles += 1
+    assert vehicles  # the blind follower hits at least one vehicle there
     plain = evaluate(EvalConfig(agent="route_follower", suite="quick", routes=[0], out=str(tmp_path / "plain")), progress=False)
     assert plain["routes"][0]["ds"] == results["routes"][0]["ds"]  # tracing changes nothing
 

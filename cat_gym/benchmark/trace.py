@@ -8,7 +8,10 @@ each new infraction of a ``TRACED_KINDS`` kind, ``InfractionTrace`` writes one e
   against the route (degrees, left > 0) at that tick;
 * ``actor`` (collisions with a vehicle, another ego or a pedestrian): its position in
   the ego frame (metres, x forward, y left), its heading relative to the ego's
-  (degrees) and its speed, and a vehicle's ``length_m`` and ``width_m``;
+  (degrees) and its speed, and a vehicle's ``length_m``, ``width_m`` and ``why``: the
+  reason the background traffic gave it on that tick (``WHY_NAMES``: ``free``,
+  ``leader``, ``light``, ``yield``, ``obstacle`` (an ego or a pedestrian on its way),
+  ...);
 * ``history``: the last ``seconds`` of ticks, oldest first: ``t``, ``speed``,
   ``steer`` and ``accel`` (the action), ``lateral_m``, ``heading_deg`` and every
   scalar and string of the agent's ``info`` (the teacher: ``brake_prob``, and its
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from cat_gym.world.geometry import world_to_ego, wrap_angle
+from cat_gym.world.vehicles import WHY_NAMES
 from policies.controller import plan_speed_mps
 
 TRACE = "trace.jsonl"
@@ -106,5 +110,6 @@ def _actor(world, actor_id: int) -> dict[str, Any] | None:
                      "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
             if kind == "vehicle":  # a bicycle (1.8 x 0.7 m) is a few pixels of the cpu BEV
                 entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
+                entry["why"] = WHY_NAMES[int(group.why[i])]  # "obstacle": it stands for the ego
             return entry
     return None
