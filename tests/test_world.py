@@ -8,6 +8,7 @@ from cat_gym.world.routes import CHANGELANELEFT, CHANGELANERIGHT, LANEFOLLOW, Go
 from cat_gym.world.state import LIGHT_RED
 from cat_gym.world.town_builder import build_town
 from cat_gym.world.towns import TOWN_NAMES, load_town, town_spec
+from cat_gym.world.vehicles import WHY_NAMES
 from cat_gym.world.world import World
 
 
@@ -217,6 +218,36 @@ def test_vehicles_do_not_enter_a_junction_they_cannot_leave():
         w.tick(0.0, -1.0)
         assert tr.lane[0] != c
     assert tr.lane[0] != exit_lane
+
+
+def test_a_vehicle_waits_at_its_line_while_a_standing_ego_is_in_its_way_through_the_junction():
+    """longest6 route 19 (Town04): a 7.9 m truck turning right through connector 185 into
+    lane 91 sweeps the front of an ego standing at the stop line of lane 90, beside lane 91.
+    It used to drive into the connector and stop there, 2.5 m short of the ego, where its
+    body stood in the ego's way for as long as the ego stood in its own. It now waits
+    before its stop line, and goes once the ego has left."""
+    w = _green_world("Town04", 1)
+    town, tr = w.town, w.traffic
+    c = 185
+    before = int(town.lane_predecessors[c, 0])
+    w.ego[:3] = (137.97, 132.32, -0.29)  # where the ego waited, its front 1 m before its line
+    w._match_ego(0)
+    assert w.ego_match.lane == 90 and town.lane_successors[c, 0] == 91
+    _place(tr, 0, before, town.lane_length_m[before] - 40.0, 8.0, c)
+    tr.length[0], tr.width[0] = 7.94, 2.48
+    tr._update_poses(first=True)
+    for _ in range(300):
+        w.tick(0.0, -1.0)  # the ego stands still
+        assert tr.lane[0] == before
+    assert tr.speed[0] < 0.1 and WHY_NAMES[int(tr.why[0])] == "obstacle"
+    assert tr.s[0] + 0.5 * tr.length[0] < town.lane_length_m[before] - 0.5  # before its line
+    w.ego[:3] = (town.bounds[0] + 5.0, town.bounds[1] + 5.0, 0.0)  # the ego leaves
+    w._match_ego(0)
+    seen = set()
+    for _ in range(200):
+        w.tick(0.0, -1.0)
+        seen.add(int(tr.lane[0]))
+    assert 91 in seen and tr.lane[0] not in (before, c)
 
 
 def test_pedestrians_walk_and_cross():

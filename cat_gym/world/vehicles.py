@@ -16,6 +16,8 @@ a handful of vectorised operations:
   clear in time of the vehicles that can no longer stop;
 * obstacles on the way ahead: the egos (its box slid along the lanes it will follow
   until it meets theirs) and the pedestrians on the road (a band along those lanes);
+  a head before a junction keeps out of it while its box would meet a standing ego
+  anywhere on its way through (``CLEAR_JUNCTION_MPS``);
 * IDM longitudinal control (own parameters, see REFERENCE.md for highway-env's),
   then motion along the lane polylines;
 * lane changes on multi-lane roads when the neighbour lane has clearly more room
@@ -84,6 +86,12 @@ EXIT_CHECK_M = 30.0
 """The head of a lane checks for room on its exit lane from this far before the stop line."""
 PULL_IN_M = 1.0
 """How far past the stop line a head waiting for its turn at a light pulls forward."""
+CLEAR_JUNCTION_MPS = 0.5
+"""An ego slower than this (standing) that the box of a lane's head would meet on its way
+through the junction ahead (the connector and its own length beyond it) keeps that head
+at its stop line: it does not drive in and stop in the junction, where it would stand in
+the ego's way for as long as the ego stood in its own (a long vehicle turning past an ego
+that waits at the next stop line)."""
 YIELD_GIVE_UP_S = 20.0
 """After competing this long for its connector, a head no longer waits for an ego in a
 conflicting connector (one parked in the junction; its forward box still stops it
@@ -753,6 +761,8 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
     gaps = np.empty(n)
     path_idx = np.empty(PATH_BUFFER, np.int64)  # the way ahead of the vehicle at hand (_path_points)
     path_d = np.empty(PATH_BUFFER)
+    far_idx = np.empty(PATH_BUFFER, np.int64)  # ... and through the junction ahead of it
+    far_d = np.empty(PATH_BUFFER)
     for i in range(n):
         li = lane[i]
         rem = lane_len[li] - s[i]
@@ -810,6 +820,13 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
         # and the pedestrians on the road (a band along them)
         reach = 8.0 + 2.0 * speed[i]
         n_path = -1  # the way ahead, listed when the first obstacle is near enough
+        # a head before a junction that it can still stop for keeps it clear of standing egos
+        nl = next_lane[i]
+        through = -1.0
+        if (nxt_same[i] < 0 and nl >= 0 and is_conn[nl] and not is_conn[li] and to_line > -0.5
+                and to_line >= speed[i] * speed[i] / (2.0 * b_comf)):
+            through = to_line + 0.5 + length[i] + lane_len[nl]  # its rear out of the connector
+        n_far = -1
         for k in range(num_egos + obstacles.shape[0]):
             if k < num_egos:
                 ox, oy = ego[k, 0], ego[k, 1]
@@ -817,7 +834,9 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 ox, oy = obstacles[k - num_egos, 0], obstacles[k - num_egos, 1]
             dx = ox - xy[i, 0]
             dy = oy - xy[i, 1]
-            if dx * dx + dy * dy >= (reach + 6.0) * (reach + 6.0):
+            clear = k < num_egos and through > 0.0 and ego[k, 3] < CLEAR_JUNCTION_MPS
+            far = max(reach, through) if clear else reach
+            if dx * dx + dy * dy >= (far + 6.0) * (far + 6.0):
                 continue
             if k < num_egos and math.cos(yaw[i]) * dx + math.sin(yaw[i]) * dy < -0.5 * length[i]:
                 continue  # an ego behind it
@@ -828,6 +847,16 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 # its own box, a little larger, slid along its way until it meets the ego's
                 g = _path_box_hit(path_idx, path_d, n_path, 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
                                   ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
+                if clear:
+                    gj = g
+                    if gj == np.inf and through > reach:
+                        if n_far < 0:
+                            n_far = _path_points(li, s[i], nl, through, lane_len, lane_start, lane_num_points, lane_step,
+                                                 successors, num_succ, far_idx, far_d)
+                        gj = _path_box_hit(far_idx, far_d, n_far, 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
+                                           ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
+                    if gj < np.inf and gj > to_line:
+                        g = min(g, max(to_line, 0.0))  # wait at the line, not in the junction
             else:
                 d = _along_path(path_idx, path_d, n_path, ox, oy, 0.5 * width[i] + 0.9 + 0.3 + abs(lateral[i]), points)
                 g = max(d - 0.5 * length[i] - 0.9, 0.0)
