@@ -827,6 +827,7 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 and to_line >= speed[i] * speed[i] / (2.0 * b_comf)):
             through = to_line + 0.5 + length[i] + lane_len[nl]  # its rear out of the connector
         n_far = -1
+        box_hl, box_hw = 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i])  # its box, a little larger
         for k in range(num_egos + obstacles.shape[0]):
             if k < num_egos:
                 ox, oy = ego[k, 0], ego[k, 1]
@@ -845,16 +846,16 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                                       num_succ, path_idx, path_d)
             if k < num_egos:
                 # its own box, a little larger, slid along its way until it meets the ego's
-                g = _path_box_hit(path_idx, path_d, n_path, 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
-                                  ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
+                g = _path_box_hit(path_idx, path_d, n_path, box_hl, box_hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5],
+                                  points, point_yaw)
                 if clear:
                     gj = g
                     if gj == np.inf and through > reach:
                         if n_far < 0:
                             n_far = _path_points(li, s[i], nl, through, lane_len, lane_start, lane_num_points, lane_step,
                                                  successors, num_succ, far_idx, far_d)
-                        gj = _path_box_hit(far_idx, far_d, n_far, 0.5 * length[i] + 0.3, 0.5 * width[i] + 0.3 + abs(lateral[i]),
-                                           ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
+                        gj = _path_box_hit(far_idx, far_d, n_far, box_hl, box_hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5],
+                                           points, point_yaw)
                     if gj < np.inf and gj > to_line:
                         g = min(g, max(to_line, 0.0))  # wait at the line, not in the junction
             else:
