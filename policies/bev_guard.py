@@ -122,15 +122,25 @@ behind the bumper) held the car over its own stop line until the route ended blo
 MAX_GUARD_SPEED_MPS = 12.0
 """The fastest speed a speed-dependent corridor's pixels are looked for at (the shared
 controller's limit is 35 km/h, 9.7 m/s)."""
-VEHICLE_AHEAD_CORRIDOR = Corridor(ahead_m=1.0, half_width_m=0.5 * EGO_WIDTH_M + 0.2, decel_mps2=3.0, min_speed_mps=1.0)
-"""Default corridor for vehicles ahead of a moving ego (``vehicles_ahead``, watched by
+VEHICLE_AHEAD_CORRIDOR = Corridor(ahead_m=1.0, half_width_m=0.5 * EGO_WIDTH_M + 0.2, decel_mps2=3.0)
+"""Default corridor for vehicles ahead of the ego (``vehicles_ahead``, watched by
 ``TeacherAgent(guard=True)`` since 2026-12-17): 1 m
 plus the distance to stop at 3 m/s^2 beyond the bumper, the ego's width and 0.2 m either
-side, at 1 m/s or more and not while creeping (standing, the creep rule must still be
-able to free a deadlock). A hit is a plain brake, not a hold. Why: on longest6 the
-eighth teacher drove into bicycles (1.8 x 0.7 m, a 2 x 5 pixel box in the cpu BEV)
-standing in its lane at up to 8 m/s without its brake classifier stirring; with this
-corridor, longest6 repetition 0 went 59.8 -> 67.5 (results/teacher_route_keeper/)."""
+side, at any speed but not while creeping (the creep rule must still be able to free a
+deadlock: a plain brake lets the time stood count). A hit is a plain brake, not a hold.
+Why: on longest6 the eighth teacher drove into bicycles (1.8 x 0.7 m, a 2 x 5 pixel box
+in the cpu BEV) standing in its lane at up to 8 m/s without its brake classifier
+stirring; with this corridor, longest6 repetition 0 went 59.8 -> 67.5
+(results/teacher_route_keeper/).
+
+It was watched only at 1 m/s or more (``min_speed_mps=1.0``) in every result recorded
+before ``results/teacher_slow_brake/``. On longest6 (repetitions 0-1, junction-clearing
+traffic) 30 of the teacher's 64 vehicle collisions came with this brake on in the last
+3 s, 11 of them at 0.2-1.0 m/s into a bicycle standing straight ahead: the model, blind to
+it, asked for 6-8 m/s all the way; the brake let go whenever the ego fell under the
+stopping curve, and under 1 m/s it let go for good, so the throttle rolled the car
+into the bicycle (``tests/test_bev_guard.py`` drives that approach). Watched at every
+speed: longest6, 3 repetitions, DS 68.8 (+4.6 ± 2.7 on repetitions 0-1 drive by drive)."""
 VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
 """Default vehicle corridor, watched only while the controller creeps (or is about to):
 1.5 m beyond the bumper, the ego's width and 0.2 m either side. The expert's creep, too,

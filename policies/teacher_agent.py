@@ -106,7 +106,7 @@ class TeacherAgent:
             makes the classifier's stop a ``hold``: the car creeps only past plans that stop.
         guard: a ``policies.bev_guard.BevGuard`` stop from the agent's own BEV (a pedestrian
             or a red stop line just ahead of the bumper, and while creeping a vehicle) as a
-            controller ``hold``, and a vehicle within stopping distance of a moving ego as
+            controller ``hold``, and a vehicle within stopping distance of the ego (not creeping) as
             a plain brake: ``{"pedestrians": {...}, "red_lights": {...},
             "vehicles": {...}, "vehicles_ahead": {...}}`` with ``Corridor`` fields (an
             empty dict takes the default corridor, ``None`` or a missing key watches
