@@ -176,7 +176,7 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
 
 class BevGuard:
     """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
-    (only asked while creeping), ``"vehicle_ahead"`` (only asked while moving, not creeping) or None.
+    (only asked while creeping), ``"vehicle_ahead"`` (only asked while not creeping) or None.
 
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the

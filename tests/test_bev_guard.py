@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -145,7 +147,7 @@ def test_a_bicycle_within_stopping_distance_of_a_moving_ego_asks_for_a_brake(ren
     assert guard(bicycle(10.0), STRAIGHT, speed_mps=2.0) is None and guard(bicycle(1.2), STRAIGHT, speed_mps=2.0) == "vehicle_ahead"
     assert guard(bicycle(0.5), STRAIGHT, speed_mps=0.5) == "vehicle_ahead"  # slow too (min_speed_mps 0 since results/teacher_slow_brake/)
     slow_only = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None,
-                         vehicles_ahead=Corridor(ahead_m=1.0, half_width_m=1.25, decel_mps2=3.0, min_speed_mps=1.0))
+                         vehicles_ahead=dataclasses.replace(VEHICLE_AHEAD_CORRIDOR, min_speed_mps=1.0))
     assert slow_only(bicycle(0.5), STRAIGHT, speed_mps=0.5) is None  # as before: below 1 m/s the creep rule decided
     assert guard(bicycle(0.5), STRAIGHT, speed_mps=2.0, creeping=True) is None  # and while creeping
     assert guard(bicycle(5.0, dy=3.5), STRAIGHT, speed_mps=8.0) is None  # the next lane
@@ -160,7 +162,7 @@ def test_a_braking_ego_comes_to_a_stop_short_of_a_standing_bicycle_where_it_used
     """Longest6 (repetitions 0-1): the teacher's model, blind to bicycles, asked for 7 m/s
     all the way; the vehicles-ahead brake let go whenever the ego fell under its stopping
     curve, and under 1 m/s (``min_speed_mps`` 1.0 before ``results/teacher_slow_brake/``) for good: the throttle
-    rolled it into a standing bicycle at 0.2-0.7 m/s. Here the guard and the controller
+    rolled it into a standing bicycle at 0.2-1.0 m/s. Here the guard and the controller
     drive a straight road (the env's longitudinal model) towards a bicycle 30 m ahead."""
     from policies.bev_guard import VEHICLE_AHEAD_CORRIDOR
     from cat_gym.world.kinematics import control_to_accel
@@ -185,7 +187,7 @@ def test_a_braking_ego_comes_to_a_stop_short_of_a_standing_bicycle_where_it_used
 
     gap, v = drive(VEHICLE_AHEAD_CORRIDOR)
     assert gap != "hit" and 0.5 <= gap <= 1.5 and v == 0.0, (gap, v)  # stands about ahead_m (1 m) short
-    old = Corridor(ahead_m=1.0, half_width_m=VEHICLE_AHEAD_CORRIDOR.half_width_m, decel_mps2=3.0, min_speed_mps=1.0)
+    old = dataclasses.replace(VEHICLE_AHEAD_CORRIDOR, min_speed_mps=1.0)
     outcome, v_hit = drive(old)  # the corridor as it was before results/teacher_slow_brake/
     assert outcome == "hit" and 0.0 < v_hit < 1.5, (outcome, v_hit)
 
