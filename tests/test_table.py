@@ -6,12 +6,13 @@ import argparse
 import csv
 import io
 import json
+import statistics
 import warnings
 from pathlib import Path
 
 import pytest
 
-from cat_gym.benchmark.table import ResultsWarning, add_parser, load_results, make_table
+from cat_gym.benchmark.table import ResultsWarning, add_parser, load_results, make_table, paired_differences, paired_table
 
 HEADER = "| Method | DS | RC | IS | Ped | Veh | LC | Red | OR | Dev | TO | Blk |"
 
@@ -232,3 +233,51 @@ def test_cli_single_format_to_file_and_errors(two_agents: list[Path], tmp_path: 
         run_cli(["table", str(two_agents[1]), "--format", "all", "--out", str(target)])
     with pytest.raises(ValueError, match="2 label"):
         run_cli(["table", str(two_agents[1]), "--labels", "A", "B"])
+
+
+# Student - expert DS, drive by drive: repetition 0: r0 100 - 54 = 46, r1 25 - 22.75 = 2.25
+# (mean 24.125, standard error |46 - 2.25| / 2 = 21.875); repetition 1: r0 37.5 - 36 = 1.5,
+# r1 70 - 40 = 30 (15.75 +- 14.25); all four: mean 19.9375, sample std 21.858 / sqrt 4.
+PAIRED_ALL_SE = statistics.stdev([46.0, 2.25, 1.5, 30.0]) / 2.0
+
+
+def test_paired_differences_have_the_hand_computed_numbers(two_agents: list[Path]) -> None:
+    expert, student = load_quietly(two_agents)
+    diff = paired_differences(expert, student)
+    assert diff["repetitions"][0] == pytest.approx({"mean": 24.125, "se": 21.875, "n": 2})
+    assert diff["repetitions"][1] == pytest.approx({"mean": 15.75, "se": 14.25, "n": 2})
+    assert diff["all"] == pytest.approx({"mean": 19.9375, "se": PAIRED_ALL_SE, "n": 4})
+    assert paired_differences(student, expert)["all"]["mean"] == pytest.approx(-19.9375)
+    assert paired_differences(expert, expert)["all"] == pytest.approx({"mean": 0.0, "se": 0.0, "n": 4})
+
+
+def test_paired_differences_use_only_the_drives_both_ran(two_agents: list[Path], tmp_path: Path) -> None:
+    expert = load_quietly(two_agents)[0]
+    extra = [*STUDENT_ROUTES[:3], route(2, "r0", 2000.0, 100.0, 1.0, 100.0, [])]  # r1 of rep 1 missing, a rep 2 added
+    student = load_quietly([write_results(tmp_path / "partial", "student_v2", extra, repetitions=3)])[0]
+    diff = paired_differences(expert, student)
+    assert sorted(diff["repetitions"]) == [0, 1]
+    assert diff["repetitions"][1] == pytest.approx({"mean": 1.5, "se": 0.0, "n": 1})
+    assert diff["all"]["n"] == 3
+
+
+def test_paired_table_in_three_formats_and_its_errors(two_agents: list[Path], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert run_cli(["table", *map(str, two_agents), "--paired", "--labels", "E", "S"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("DS against E, drive by drive")
+    assert lines[2] == "| Method | rep 0 | rep 1 | all |"
+    assert lines[4] == f"| S | +24.1 ± 21.9 (2) | +15.8 ± 14.2 (2) | +19.9 ± {PAIRED_ALL_SE:.1f} (4) |"
+    results = load_quietly(two_agents)
+    row = next(csv.DictReader(io.StringIO(paired_table(results, "csv"))))
+    assert (row["Method"], row["Baseline"]) == ("student_v2", "expert")
+    assert float(row["dDS_all_mean"]) == pytest.approx(19.9375) and int(row["dDS_rep0_n"]) == 2
+    assert "student\\_v2 & +24.1 $\\pm$ 21.9 (2)" in paired_table(results, "latex")
+    with pytest.raises(ValueError, match="at least two"):
+        paired_table(results[:1])
+    other_suite = dict(results[1], suite="longest6")
+    with pytest.raises(ValueError, match="suite"):
+        paired_table([results[0], other_suite])
+    elsewhere = dict(results[1], routes=[dict(r, route="x" + r["route"]) for r in results[1]["routes"]])
+    with pytest.raises(ValueError, match="no drive"):
+        paired_table([results[0], elsewhere])

@@ -381,6 +381,102 @@ def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labe
     return _latex(rows)
 
 
+def paired_differences(baseline: Mapping[str, Any], other: Mapping[str, Any], key: str = "ds") -> dict[str, Any]:
+    """Drive-by-drive differences ``other - baseline`` of a route score (DS by default).
+
+    Drives are paired by ``(route, repetition)``: the same route with the same seeded
+    traffic, so the spread of the routes' difficulty drops out (a method comparison on
+    36 routes whose DS spread is +-30 points is read from these, not from the two
+    means). Only the drives both results hold are paired.
+
+    Returns:
+        ``{"repetitions": {rep: stats}, "all": stats}`` where ``stats`` is ``{"mean",
+        "se", "n"}``: the mean difference, its standard error (sample standard
+        deviation over sqrt n; 0 for a single drive) and the number of drives.
+
+    Raises:
+        ValueError: for results of different suites, open-loop results, or no drive in
+        common.
+    """
+    for result in (baseline, other):
+        _check_results(result, "results")
+        if is_open_loop(result):
+            raise ValueError("paired differences are of closed-loop results (route score records)")
+    if baseline["suite"] != other["suite"]:
+        raise ValueError(f"cannot pair drives of suite {other['suite']!r} with drives of suite {baseline['suite']!r}")
+    if key not in _ROUTE_NUMBER_KEYS:
+        raise ValueError(f"unknown route score {key!r}; expected one of {_ROUTE_NUMBER_KEYS}")
+    base = {(route["route"], int(route["repetition"])): float(route[key]) for route in baseline["routes"]}
+    by_rep: dict[int, list[float]] = {}
+    for route in other["routes"]:
+        pair = (route["route"], int(route["repetition"]))
+        if pair in base:
+            by_rep.setdefault(pair[1], []).append(float(route[key]) - base[pair])
+    if not by_rep:
+        raise ValueError("the two results have no drive (route and repetition) in common")
+
+    def stats(values: list[float]) -> dict[str, Any]:
+        n = len(values)
+        mean = sum(values) / n
+        se = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1) / n) if n > 1 else 0.0
+        return {"mean": mean, "se": se, "n": n}
+
+    return {"repetitions": {rep: stats(by_rep[rep]) for rep in sorted(by_rep)}, "all": stats([v for rep in sorted(by_rep) for v in by_rep[rep]])}
+
+
+def paired_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labels: Sequence[str] | None = None) -> str:
+    """DS of each result after the first, drive by drive against the first: one row per
+    result, columns per repetition and over all drives, ``mean ± standard error (n
+    drives)`` of the differences (``paired_differences``). CSV has ``*_mean``, ``*_se``
+    and ``*_n`` columns.
+
+    Raises:
+        ValueError: for fewer than two results, an unknown format, a label count that
+        differs from the number of results, or results that cannot be paired.
+    """
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    if len(results) < 2:
+        raise ValueError("a paired table needs at least two results: the first is the baseline")
+    if labels is not None and len(labels) != len(results):
+        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
+    names = [str(labels[i]) if labels is not None else str(result["agent"]) for i, result in enumerate(results)]
+    diffs = [paired_differences(results[0], result) for result in results[1:]]
+    reps = sorted({rep for diff in diffs for rep in diff["repetitions"]})
+    columns = [*(f"rep {rep}" for rep in reps), "all"]
+
+    def cells(diff: Mapping[str, Any], plus_minus: str) -> list[str]:
+        out = []
+        for stats in [diff["repetitions"].get(rep) for rep in reps] + [diff["all"]]:
+            out.append("" if stats is None else f"{stats['mean']:+.1f}{plus_minus}{stats['se']:.1f} ({stats['n']})")
+        return out
+
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        header = ["Method", "Baseline"]
+        for column in columns:
+            name = column.replace(" ", "")
+            header += [f"dDS_{name}_mean", f"dDS_{name}_se", f"dDS_{name}_n"]
+        writer.writerow(header)
+        for name, diff in zip(names[1:], diffs):
+            row: list[Any] = [name, names[0]]
+            for stats in [diff["repetitions"].get(rep) for rep in reps] + [diff["all"]]:
+                row += ["", "", ""] if stats is None else [stats["mean"], stats["se"], stats["n"]]
+            writer.writerow(row)
+        return buffer.getvalue()
+    if fmt == "markdown":
+        lines = [f"DS against {names[0]}, drive by drive (mean ± standard error of the differences, drives paired):", "",
+                 "| Method | " + " | ".join(columns) + " |", "|:---|" + "---:|" * len(columns)]
+        lines += ["| " + " | ".join([name.replace("|", "\\|"), *cells(diff, " ± ")]) + " |" for name, diff in zip(names[1:], diffs)]
+        return "\n".join(lines) + "\n"
+    lines = [f"% DS against {latex_escape(names[0])}, drive by drive: mean $\\pm$ standard error of the differences (drives paired)",
+             "\\begin{tabular}{l" + "r" * len(columns) + "}", "\\hline", " & ".join(["Method", *columns]) + " \\\\", "\\hline"]
+    lines += [" & ".join([latex_escape(name), *cells(diff, " $\\pm$ ")]) + " \\\\" for name, diff in zip(names[1:], diffs)]
+    lines += ["\\hline", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
 def run_table(args: argparse.Namespace) -> int:
     """The ``cat-gym table`` command: read results files, print or write tables.
 
@@ -395,7 +491,8 @@ def run_table(args: argparse.Namespace) -> int:
     """
     results = [load_results(path) for path in args.paths]
     formats = TABLE_FORMATS if args.format == "all" else (args.format,)
-    tables = {fmt: make_table(results, fmt, args.labels) for fmt in formats}
+    build = paired_table if getattr(args, "paired", False) else make_table
+    tables = {fmt: build(results, fmt, args.labels) for fmt in formats}
     if args.out is None:
         if len(formats) > 1:
             raise ValueError("--format all writes three files: give a folder with --out DIR")
@@ -434,6 +531,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         metavar="FILE_OR_DIR",
         help="write to this file, or into this folder as table.md/.csv/.tex (needed by --format all); default: print",
+    )
+    parser.add_argument(
+        "--paired",
+        action="store_true",
+        help="instead: the DS of each PATH after the first against the first, drive by drive (same route and repetition), "
+        "mean ± standard error of the differences per repetition and over all drives",
     )
     parser.set_defaults(func=run_table)
     return parser
