@@ -250,6 +250,47 @@ def test_a_vehicle_waits_at_its_line_while_a_standing_ego_is_in_its_way_through_
     assert 91 in seen and tr.lane[0] not in (before, c)
 
 
+def test_a_truck_on_a_bend_squeezes_past_an_ego_standing_in_the_other_lane():
+    """longest6 route 2 (Town01), the expert blocked for good: an 8.3 m truck rounding the
+    bend of lane 32 swept its box, 0.3 m larger, into the ego standing in lane 33, and
+    stood (its corner a few cm from the ego) for as long as the ego stood for it. Against
+    an ego standing still it now keeps 2 cm: it gets round, and its box never touches the
+    ego's on the way."""
+    w = _green_world("Town01", 1)
+    town, tr = w.town, w.traffic
+    w.ego[:3] = (-1.075, 7.333, -1.425)  # where the ego stood
+    w._match_ego(0)
+    assert w.ego_match.lane == 33 and town.lane_successors[32, 0] == 2
+    before = int(town.lane_predecessors[32, 0])
+    _place(tr, 0, before, town.lane_length_m[before] - 30.0, 6.0, 32)
+    tr.length[0], tr.width[0] = 8.3, 2.59
+    tr._update_poses(first=True)
+    ego = box_corners(w.ego[0:1], w.ego[1:2], w.ego[2:3], w.ego[5:6], w.ego[6:7])[0]
+    seen = set()
+    for _ in range(200):
+        w.tick(0.0, -1.0)  # the ego stands still
+        assert not boxes_overlap(box_corners(tr.x[:1], tr.y[:1], tr.yaw[:1], tr.length[:1], tr.width[:1])[0], ego)
+        seen.add(int(tr.lane[0]))
+    assert 2 in seen and tr.lane[0] not in (before, 32)
+
+
+def test_a_vehicle_turns_smoothly_between_the_points_of_its_lane():
+    """Its heading is interpolated between lane points like its position: held from one
+    point to the next, it jumped at each point, and the ends of a long vehicle swung out on
+    a bend by up to 0.2 m between the poses its path check saw."""
+    w = _green_world("Town01", 1)
+    town, tr = w.town, w.traffic
+    lane = 32
+    step = float(town.lane_step_m[lane])
+    p = int(town.lane_start[lane]) + 10
+    h0, h1 = town.lane_point_yaw[p], town.lane_point_yaw[p + 1]
+    assert abs(h1 - h0) > 0.01  # a bend
+    for f in (0.0, 0.25, 0.5, 0.75):
+        _place(tr, 0, lane, (10 + f) * step, 0.0, 2)
+        tr._update_poses(first=True)
+        assert tr.yaw[0] == pytest.approx(h0 + f * (h1 - h0), abs=1e-9)
+
+
 def test_pedestrians_walk_and_cross():
     w = _run_world(pedestrians=60, vehicles=0)
     pd = w.pedestrians

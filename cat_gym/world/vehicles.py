@@ -14,8 +14,9 @@ a handful of vectorised operations:
   conflicting connectors take turns, first come first served (turning traffic a
   little later), and the one whose turn it is waits until its conflict zones are
   clear in time of the vehicles that can no longer stop;
-* obstacles on the way ahead: the egos (its box slid along the lanes it will follow
-  until it meets theirs) and the pedestrians on the road (a band along those lanes);
+* obstacles on the way ahead: the egos (its box, 0.3 m larger, 2 cm for an ego standing
+  still, slid along the lanes it will follow until it meets theirs) and the pedestrians
+  on the road (a band along those lanes);
   a head before a junction keeps out of it while its box would meet a standing ego
   anywhere on its way through (``CLEAR_JUNCTION_MPS``);
 * IDM longitudinal control (own parameters, see REFERENCE.md for highway-env's),
@@ -92,6 +93,11 @@ through the junction ahead (the connector and its own length beyond it) keeps th
 at its stop line: it does not drive in and stop in the junction, where it would stand in
 the ego's way for as long as the ego stood in its own (a long vehicle turning past an ego
 that waits at the next stop line)."""
+STANDING_EGO_MARGIN_M = 0.02
+"""A vehicle keeps its box this much larger (not the 0.3 m it keeps from a moving ego) when
+it slides it along its way towards an ego standing still (slower than ``CLEAR_JUNCTION_MPS``):
+a truck on a bend passes an ego that waits in the other lane wherever their boxes clear,
+instead of standing, its corner 0.1-0.3 m from the ego, as long as the ego stands for it."""
 YIELD_GIVE_UP_S = 20.0
 """After competing this long for its connector, a head no longer waits for an ego in a
 conflicting connector (one parked in the junction; its forward box still stops it
@@ -265,7 +271,9 @@ class BackgroundTraffic:
         i = t.lane_start[lanes] + k
         p0 = t.lane_points[i]
         f = np.clip(u - k, 0.0, 1.0)[:, None]
-        return p0 + (t.lane_points[i + 1] - p0) * f, t.lane_point_yaw[i]
+        h0 = t.lane_point_yaw[i]
+        dh = (t.lane_point_yaw[i + 1] - h0 + np.pi) % (2.0 * np.pi) - np.pi
+        return p0 + (t.lane_points[i + 1] - p0) * f, (h0 + dh * f[:, 0] + np.pi) % (2.0 * np.pi) - np.pi
 
     def _update_poses(self, first: bool = False) -> None:
         t = self.town
@@ -845,9 +853,15 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
                 n_path = _path_points(li, s[i], next_lane[i], reach, lane_len, lane_start, lane_num_points, lane_step, successors,
                                       num_succ, path_idx, path_d)
             if k < num_egos:
-                # its own box, a little larger, slid along its way until it meets the ego's
-                g = _path_box_hit(path_idx, path_d, n_path, box_hl, box_hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5],
-                                  points, point_yaw)
+                # its own box, a little larger (barely, for an ego standing still), slid along
+                # its way until it meets the ego's
+                if ego[k, 3] < CLEAR_JUNCTION_MPS:
+                    g = _path_box_hit(path_idx, path_d, n_path, 0.5 * length[i] + STANDING_EGO_MARGIN_M,
+                                      0.5 * width[i] + STANDING_EGO_MARGIN_M + abs(lateral[i]), ox, oy, ego[k, 2], 0.5 * ego[k, 4],
+                                      0.5 * ego[k, 5], points, point_yaw)
+                else:
+                    g = _path_box_hit(path_idx, path_d, n_path, box_hl, box_hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5],
+                                      points, point_yaw)
                 if clear:
                     gj = g
                     if gj == np.inf and through > reach:
@@ -912,14 +926,19 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
 
 @numba.njit(cache=True)
 def _lane_poses(lane, s, lateral, lane_start, lane_num_points, lane_step, points, point_yaw, prev_yaw, dt, xy, yaw, yaw_rate, first, pose):
-    """World poses of vehicles at arc length ``s`` (plus lateral offset) of their lanes."""
+    """World poses of vehicles at arc length ``s`` (plus lateral offset) of their lanes: the
+    position and the heading are both interpolated between the lane's points (a heading held
+    from one point to the next would swing the ends of a long vehicle on a bend, between
+    points, outside where ``_path_box_hit`` saw them)."""
     for i in range(lane.shape[0]):
         li = lane[i]
         u = s[i] / lane_step[li]
         k = min(max(int(u), 0), lane_num_points[li] - 2)
         f = min(max(u - k, 0.0), 1.0)
         p = lane_start[li] + k
-        h = point_yaw[p]
+        dh = point_yaw[p + 1] - point_yaw[p]
+        h = point_yaw[p] + ((dh + np.pi) % (2.0 * np.pi) - np.pi) * f  # turning smoothly from point to point
+        h = (h + np.pi) % (2.0 * np.pi) - np.pi
         x = points[p, 0] + (points[p + 1, 0] - points[p, 0]) * f
         y = points[p, 1] + (points[p + 1, 1] - points[p, 1]) * f
         if lateral[i] != 0.0:
