@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, LIGHT_VALUES
+from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, FORECAST_TIMES_S, LIGHT_VALUES
 from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
 from cat_gym.world.state import LIGHT_RED
 
@@ -38,10 +38,59 @@ PEDESTRIANS_NOW = BEV_CHANNEL_NAMES.index("pedestrians_t0")
 LIGHTS_NOW = BEV_CHANNEL_NAMES.index("lights_t0")
 ROUTE = BEV_CHANNEL_NAMES.index("route")
 RED_VALUE = LIGHT_VALUES[LIGHT_RED]
-GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead")
+FORECASTS = tuple((time_s, BEV_CHANNEL_NAMES.index(f"forecast_t+{time_s:.1f}")) for time_s in FORECAST_TIMES_S)
+GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead", "vehicle_beside")
 """What ``BevGuard`` may answer (None: no stop)."""
-GUARD_BRAKES = ("vehicle_ahead",)
+GUARD_BRAKES = ("vehicle_ahead", "vehicle_beside")
 """The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
+
+
+@dataclass(frozen=True)
+class SideZone:
+    """Vehicles beside the ego that its plan would steer it into (a lane change into a car
+    alongside, or into one coming up from behind), in metres and seconds.
+
+    Only vehicle pixels beside the ego count: ego-frame ``|y|`` beyond half its width
+    (what lies straight ahead is the corridors' business), and two checks read them:
+
+    * standing cars: the ``vehicles_t0`` pixels from ``rear_m`` behind the rear bumper
+      to ``front_m`` beyond the front one, inside the ego's box where it stands or the
+      front half of its box (the part that swings out into the lane it turns into) at
+      the poses of the plan (``path_poses``) every 0.5 m for ``sweep_m``;
+    * moving cars: the pixels of each forecast channel of at most ``forecast_s`` (where
+      the BEV has them) inside the ego's box at the pose the plan reaches by then at the
+      ego's speed, or at ``min_speed_mps`` if slower (it pulls away).
+
+    Every box is ``margin_m`` wider each side than the ego (0.4 m: at the cpu BEV's 0.4 m
+    pixels the nearest pixel centres beside a centred ego lie 1.0 and 1.4 m from its
+    centre line, 0.05 inside and 0.35 m outside its flank)."""
+
+    sweep_m: float = 4.0
+    margin_m: float = 0.4
+    rear_m: float = 0.5
+    front_m: float = 1.0
+    forecast_s: float = 1.5
+    min_speed_mps: float = 2.0
+
+    def __post_init__(self):
+        for name in ("sweep_m", "margin_m", "rear_m", "front_m", "forecast_s", "min_speed_mps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"{name}={value!r} is invalid: expected a finite number >= 0")
+
+
+SIDE_ZONE = SideZone()
+"""Default zone beside the ego (``vehicle_beside``, watched by ``TeacherAgent(guard=True)``
+since 2026-12-17 at every speed, creeping too; a plain brake, which the creep rule
+overrides: a pause, on the first routes tried, held the car at junctions where a car
+stood diagonally ahead, each creep cut short and the wait restarted, until the route
+timed out). Why: on
+longest6 (3 repetitions, ``results/standing_ego/teacher_longest6_3reps_trace.jsonl``)
+43 of the teacher's 86 vehicle collisions were lane changes of its route into a car
+alongside in the next lane: 16 while moving, the other car faster in all (4-15 m/s),
+and 27 after a standstill half in the next lane, rolling into the car beside it after a
+red light or by the creep rule. Every other corridor starts at the front bumper, so a
+car alongside was never in one."""
 
 
 def route_channel(bev_channels: str) -> int | None:
@@ -147,12 +196,10 @@ VEHICLE_CORRIDOR = Corridor(ahead_m=1.5, half_width_m=0.5 * EGO_WIDTH_M + 0.2)
 still brakes for what it would meet within 0.75 s."""
 
 
-def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(arc, offset) of ego-frame ``points`` (N, 2) along the path that starts at the ego centre
-    and runs through ``waypoints`` (K, 2): the arc length of each point's nearest path point
-    and its distance from the path. The path is extended straight along its last segment
-    to ``reach_m``; with no waypoints, or a plan shorter than 0.5 m, it runs straight ahead."""
-    pts = np.asarray(points, np.float64).reshape(-1, 2)
+def plan_path(waypoints: np.ndarray | None, reach_m: float) -> np.ndarray:
+    """(P, 2) ego-frame polyline of the planned path: the ego centre, then ``waypoints`` (K, 2)
+    without repeated points, extended straight along its last segment to at least
+    ``reach_m``; with no waypoints, or a plan shorter than 0.5 m, straight ahead."""
     path = np.array([[0.0, 0.0], [1.0, 0.0]])  # straight ahead
     if waypoints is not None:
         plan = np.vstack([np.zeros((1, 2)), np.asarray(waypoints, np.float64).reshape(-1, 2)])
@@ -163,6 +210,30 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
     if length < reach_m:
         direction = path[-1] - path[-2]
         path = np.vstack([path, path[-1] + direction / np.linalg.norm(direction) * (reach_m - length + 1.0)])
+    return path
+
+
+def path_poses(waypoints: np.ndarray | None, arcs_m: np.ndarray) -> np.ndarray:
+    """(A, 3) ego-frame poses ``(x, y, yaw)`` on the planned path (``plan_path``) at path arcs
+    ``arcs_m`` from the ego centre, each facing along its segment."""
+    arcs = np.asarray(arcs_m, np.float64).reshape(-1)
+    path = plan_path(waypoints, float(arcs.max(initial=0.0)))
+    seg = np.diff(path, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    ends = np.cumsum(seg_len)
+    k = np.minimum(np.searchsorted(ends, arcs, side="left"), len(seg) - 1)
+    f = (arcs - (ends[k] - seg_len[k])) / seg_len[k]
+    xy = path[k] + f[:, None] * seg[k]
+    return np.column_stack([xy, np.arctan2(seg[k, 1], seg[k, 0])])
+
+
+def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(arc, offset) of ego-frame ``points`` (N, 2) along the path that starts at the ego centre
+    and runs through ``waypoints`` (K, 2): the arc length of each point's nearest path point
+    and its distance from the path. The path is extended straight along its last segment
+    to ``reach_m``; with no waypoints, or a plan shorter than 0.5 m, it runs straight ahead."""
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    path = plan_path(waypoints, reach_m)
     seg0, seg = path[:-1], np.diff(path, axis=0)
     seg_len = np.linalg.norm(seg, axis=1)
     arc0 = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
@@ -176,7 +247,8 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
 
 class BevGuard:
     """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
-    (only asked while creeping), ``"vehicle_ahead"`` (only asked while not creeping) or None.
+    (only asked while creeping), ``"vehicle_ahead"`` (only asked while not creeping),
+    ``"vehicle_beside"`` (``SideZone``, asked last) or None.
 
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
@@ -189,11 +261,13 @@ class BevGuard:
             ``env_settings``).
         pedestrians, red_lights, vehicles, vehicles_ahead: the corridors to watch (None:
             not watched); vehicles only while creeping, vehicles_ahead only while not.
+        beside: the ``SideZone`` to watch (None: not watched), at any speed.
     """
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
-                 vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR):
+                 vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR,
+                 beside: SideZone | None = SIDE_ZONE):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]
@@ -214,6 +288,16 @@ class BevGuard:
             self._checks.append((reason, kept.index(channel), threshold, corridor, creeping, window))
         self._centre_row, self._centre_col = ego_pixel(self.size_px, offset)
         self._route = route_channel(bev_channels)
+        self.beside = beside
+        if beside is not None:
+            if not isinstance(beside, SideZone):
+                raise ValueError(f"beside={beside!r} is invalid: expected a SideZone or None")
+            self._beside_now = kept.index(VEHICLES_NOW)
+            self._beside_forecasts = [(t, kept.index(c)) for t, c in FORECASTS if t <= beside.forecast_s + 1e-9 and c in kept]
+            reach = (max(beside.sweep_m, MAX_GUARD_SPEED_MPS * beside.forecast_s, beside.front_m) + EGO_LENGTH_M + EGO_WIDTH_M
+                     + beside.margin_m)
+            self._beside_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m - beside.rear_m,
+                                                  reach, reach)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
                  speed_mps: float = 0.0) -> str | None:
@@ -243,4 +327,41 @@ class BevGuard:
             inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + ahead)
             if inside.any():
                 return reason
+        if self.beside is not None and self._beside_hit(bev, waypoints, min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS)):
+            return "vehicle_beside"
         return None
+
+    def _beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None, speed_mps: float) -> bool:
+        """Whether a vehicle pixel beside the ego lies in one of the ``SideZone``'s boxes."""
+        zone, (rows, cols) = self.beside, self._beside_window
+        half_width = 0.5 * EGO_WIDTH_M + zone.margin_m
+
+        def beside(channel):
+            hit_rows, hit_cols = np.nonzero(bev[channel, rows, cols] > 0)
+            x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
+            y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
+            keep = np.abs(y) > 0.5 * EGO_WIDTH_M
+            return x[keep], y[keep]
+
+        def in_boxes(x, y, poses, back_m):
+            cos, sin = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+            dx, dy = x[None] - poses[:, 0, None], y[None] - poses[:, 1, None]
+            along, across = cos * dx + sin * dy, -sin * dx + cos * dy
+            return bool(((along >= -back_m) & (along <= self.bumper_m) & (np.abs(across) <= half_width)).any())
+
+        x, y = beside(self._beside_now)
+        near = (x >= -self.bumper_m - zone.rear_m) & (x <= self.bumper_m + zone.front_m)
+        x, y = x[near], y[near]
+        if x.size:
+            if ((np.abs(x) <= self.bumper_m) & (np.abs(y) <= half_width)).any():  # touching the box where it stands
+                return True
+            if in_boxes(x, y, path_poses(waypoints, np.arange(0.5, zone.sweep_m + 1e-9, 0.5)), 0.0):
+                return True
+        if not self._beside_forecasts:
+            return False
+        speed = max(speed_mps, zone.min_speed_mps)
+        for time_s, channel in self._beside_forecasts:
+            x, y = beside(channel)
+            if x.size and in_boxes(x, y, path_poses(waypoints, np.array([speed * time_s])), self.bumper_m):
+                return True
+        return False

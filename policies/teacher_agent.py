@@ -41,25 +41,27 @@ def load_teacher(path: str | os.PathLike):
 def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
     """The ``BevGuard`` of a ``guard`` argument (see ``TeacherAgent``) for a BEV of
     ``env_settings`` (``bev_channels``, ``bev_size``, ``pixels_per_meter``), or None."""
-    from policies.bev_guard import PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR, BevGuard, Corridor
+    from policies.bev_guard import (PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, SIDE_ZONE, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR, BevGuard,
+                                    Corridor, SideZone)
 
     if guard is None or guard is False:
         return None
     if guard is True:
-        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}
-    keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead")
+        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}, "beside": {}}
+    keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead", "beside")
     if not isinstance(guard, Mapping) or set(guard) - set(keys):
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
-    names = [f.name for f in dataclasses.fields(Corridor)]
     corridors = {}
     for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR),
-                         ("vehicles_ahead", VEHICLE_AHEAD_CORRIDOR)):
+                         ("vehicles_ahead", VEHICLE_AHEAD_CORRIDOR), ("beside", SIDE_ZONE)):
         fields = guard.get(key)
         if fields is None:
             corridors[key] = None
             continue
+        kind = SideZone if key == "beside" else Corridor
+        names = [f.name for f in dataclasses.fields(kind)]
         if not isinstance(fields, Mapping):
-            raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of Corridor fields")
+            raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of {kind.__name__} fields")
         unknown = set(fields) - set(names)
         if unknown:
             raise ValueError(f"guard[{key!r}] has unknown fields {sorted(unknown)}: expected {', '.join(names)}")
@@ -114,14 +116,19 @@ class TeacherAgent:
             and red-line corridors; None or False: no guard (as every teacher result
             recorded before, whose commands say ``"guard": false``); since 2026-12-17 it
             watches the vehicles-ahead corridor too (results recorded before with the
-            default guard say ``{"pedestrians": {}, "red_lights": {}}``).
-        guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``)
+            default guard say ``{"pedestrians": {}, "red_lights": {}}``), and since
+            2026-12-17 (``results/lane_change/``) the zone beside the ego (``"beside"``:
+            ``SideZone`` fields; results recorded before with the default guard say
+            ``{"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}``).
+        guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``,
+            ``"vehicle_beside"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the
             time stood keeps counting towards the creep rule. The default (since
             2026-12-17) pauses at red stop lines: green lasts 10 s, less than the creep
             rule's 20 s wait, so a wait restarted on every red never let the car creep
             out of a deadlock at a signalised junction. ``[]``: every stop is a hold (as
             in every guarded teacher result recorded before, whose commands say so).
+            ``"vehicle_ahead"`` and ``"vehicle_beside"`` are plain brakes whatever this says.
         route_keeper: a ``policies.route_keeper.RouteKeeper`` that moves the plan back
             towards the route (read off the BEV's route channel) when the controller's aim
             waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),

@@ -431,7 +431,17 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     ahead = TeacherAgent(checkpoint=go_path)
     assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
     assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
-    for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes"):
+    # a car touching the ego's flank (vehicle_beside, watched by default) is a plain brake: the creep rule still
+    # frees a car that stands too long
+    beside_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), -1.0, 1.0, 1.0)
+    flank = dict(moving_vehicle, bev=obs["bev"].copy())
+    flank["bev"][6, beside_rows, 51] = 255  # the pixel column whose centres lie 1.4 m to the ego's right, 0.35 m from its flank
+    beside = TeacherAgent(checkpoint=go_path)
+    assert beside.act(None, flank)[1] == -1.0 and beside.info["guard"] == "vehicle_beside"
+    assert TeacherAgent(checkpoint=go_path, guard={"vehicles_ahead": {}}).act(None, flank)[1] > 0.0  # not watched
+    assert max(beside.act(None, dict(flank, speed=np.array([0.0], np.float32)))[1] for _ in range(250)) > 0.0  # creeps
+    for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
+                {"beside": {"ahead_m": 1.0}}, {"beside": {"margin_m": -1.0}}):
         with pytest.raises(ValueError):
             TeacherAgent(checkpoint=go_path, guard=bad)
 
