@@ -80,17 +80,14 @@ class SideZone:
 
 
 SIDE_ZONE = SideZone()
-"""Default zone beside the ego (``vehicle_beside``, watched by ``TeacherAgent(guard=True)``
-since 2026-12-17 at every speed, creeping too; a plain brake, which the creep rule
-overrides: a pause, on the first routes tried, held the car at junctions where a car
-stood diagonally ahead, each creep cut short and the wait restarted, until the route
-timed out). Why: on
+"""Default zone beside the ego (``vehicle_beside``; ``BevGuard(beside=SIDE_ZONE)``,
+``TeacherAgent(guard={..., "beside": {}})``; not watched unless asked for). Why: on
 longest6 (3 repetitions, ``results/standing_ego/teacher_longest6_3reps_trace.jsonl``)
 43 of the teacher's 86 vehicle collisions were lane changes of its route into a car
 alongside in the next lane: 16 while moving, the other car faster in all (4-15 m/s),
 and 27 after a standstill half in the next lane, rolling into the car beside it after a
 red light or by the creep rule. Every other corridor starts at the front bumper, so a
-car alongside was never in one."""
+car alongside was never in one. What it did: ``results/lane_change/README.md``."""
 
 
 def route_channel(bev_channels: str) -> int | None:
@@ -267,7 +264,7 @@ class BevGuard:
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
                  vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR,
-                 beside: SideZone | None = SIDE_ZONE):
+                 beside: SideZone | None = None):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]

@@ -47,7 +47,7 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
     if guard is None or guard is False:
         return None
     if guard is True:
-        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}, "beside": {}}
+        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}
     keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead", "beside")
     if not isinstance(guard, Mapping) or set(guard) - set(keys):
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
@@ -116,10 +116,9 @@ class TeacherAgent:
             and red-line corridors; None or False: no guard (as every teacher result
             recorded before, whose commands say ``"guard": false``); since 2026-12-17 it
             watches the vehicles-ahead corridor too (results recorded before with the
-            default guard say ``{"pedestrians": {}, "red_lights": {}}``), and since
-            2026-12-17 (``results/lane_change/``) the zone beside the ego (``"beside"``:
-            ``SideZone`` fields; results recorded before with the default guard say
-            ``{"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}``).
+            default guard say ``{"pedestrians": {}, "red_lights": {}}``). The zone beside the
+            ego (``"beside"``: ``SideZone`` fields) is watched only when asked for
+            (``results/lane_change/``).
         guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``,
             ``"vehicle_beside"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the
@@ -128,7 +127,11 @@ class TeacherAgent:
             rule's 20 s wait, so a wait restarted on every red never let the car creep
             out of a deadlock at a signalised junction. ``[]``: every stop is a hold (as
             in every guarded teacher result recorded before, whose commands say so).
-            ``"vehicle_ahead"`` and ``"vehicle_beside"`` are plain brakes whatever this says.
+            ``"vehicle_ahead"`` and ``"vehicle_beside"`` are plain brakes unless named here.
+        beside_give_up_s: with ``"vehicle_beside"`` in ``guard_pauses``, the seconds it may
+            pause the car (counted since the car last moved at 0.5 m/s or more) before it
+            becomes a plain brake again, which the creep rule overrides (a car that stands
+            for the ego beside it waits for the ego in turn); None: no limit.
         route_keeper: a ``policies.route_keeper.RouteKeeper`` that moves the plan back
             towards the route (read off the BEV's route channel) when the controller's aim
             waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),
@@ -150,7 +153,7 @@ class TeacherAgent:
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  brake_threshold: float | None = 0.5, creep_over_brake: bool = True,
                  guard: bool | Mapping[str, Any] | None = True, route_keeper: bool | Mapping[str, Any] | None = True,
-                 guard_pauses: Sequence[str] = ("red_light",)):
+                 guard_pauses: Sequence[str] = ("red_light",), beside_give_up_s: float | None = None):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -178,6 +181,11 @@ class TeacherAgent:
         if isinstance(guard_pauses, str) or not all(reason in GUARD_REASONS for reason in guard_pauses):
             raise ValueError(f"guard_pauses={guard_pauses!r} is invalid: expected a list of {', '.join(GUARD_REASONS)}")
         self.guard_pauses = frozenset(guard_pauses)
+        if beside_give_up_s is not None and (isinstance(beside_give_up_s, bool) or not isinstance(beside_give_up_s, (int, float))
+                                             or not beside_give_up_s >= 0.0):
+            raise ValueError(f"beside_give_up_s={beside_give_up_s!r} is invalid: expected seconds >= 0 or None")
+        self.beside_give_up_s = None if beside_give_up_s is None else float(beside_give_up_s)
+        self._beside_paused_s = 0.0
         self.info: dict[str, Any] = {}
 
     def dataset_settings(self) -> dict[str, Any]:
@@ -186,6 +194,7 @@ class TeacherAgent:
 
     def reset(self, env) -> None:
         self.controller.reset()
+        self._beside_paused_s = 0.0
         self.info = {}
 
     @torch.no_grad()
@@ -221,11 +230,17 @@ class TeacherAgent:
         if self.guard is not None:
             reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(speed_mps), speed_mps=speed_mps)
             self.info["guard"] = reason
-            if reason in GUARD_BRAKES:  # a plain brake, as the classifier's
+            if speed_mps >= 0.5:
+                self._beside_paused_s = 0.0
+            gave_up = False
+            if reason == "vehicle_beside" and reason in self.guard_pauses and self.beside_give_up_s is not None:
+                self._beside_paused_s += self.controller.dt_s
+                gave_up = self._beside_paused_s > self.beside_give_up_s
+            if reason in self.guard_pauses and not gave_up:
+                pause = True
+            elif reason in GUARD_BRAKES:  # a plain brake, as the classifier's
                 brake = True
                 hold = hold or not self.creep_over_brake
-            elif reason in self.guard_pauses:
-                pause = True
             elif reason is not None:
                 hold = True
         return self.controller.control(waypoints, speed_mps, brake=brake, hold=hold, pause=pause)

@@ -12,7 +12,7 @@ from cat_gym.sensors import BevRenderer
 from cat_gym.world.kinematics import EGO_LENGTH_M
 from cat_gym.world.state import LIGHT_GREEN, LIGHT_RED
 from policies.controller import WaypointController
-from policies.bev_guard import BevGuard, Corridor, SideZone, corridor_slices, path_coordinates, path_poses
+from policies.bev_guard import SIDE_ZONE, BevGuard, Corridor, SideZone, corridor_slices, path_coordinates, path_poses
 
 from town_fixture import snapshot, straight_town
 
@@ -227,7 +227,7 @@ def plan_at(speed_mps, angle_deg=0.0):
 
 
 def test_a_lane_change_into_a_car_alongside_asks_for_a_stop(renderer):
-    guard = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None)
+    guard = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, beside=SIDE_ZONE)
     ego = (50.0, -5.25, 0.0)  # the right lane of the two going +x; the left one is 3.5 m to the left
 
     def bev(dx, dy, car_mps, ego_mps=0.0, preset=renderer):
@@ -249,11 +249,10 @@ def test_a_lane_change_into_a_car_alongside_asks_for_a_stop(renderer):
     assert guard(from_behind, plan_at(4.0), speed_mps=4.0) is None
     assert guard(bev(-6.0, 3.5, 4.0, ego_mps=4.0), plan_at(4.0, 12.0), speed_mps=4.0) is None  # as slow as the ego: it stays behind
     history = BevRenderer(straight_town(), size_px=SIZE, pixels_per_meter=PPM, ego_offset_px=bev_ego_offset_px(SIZE), channels="history")
-    no_forecasts = BevGuard("history", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None)
+    no_forecasts = BevGuard("history", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, beside=SIDE_ZONE)
     assert no_forecasts(bev(-6.0, 3.5, 10.0, ego_mps=4.0, preset=history), plan_at(4.0, 12.0), speed_mps=4.0) is None
     assert no_forecasts(bev(2.0, 2.5, 0.0, preset=history), plan_at(2.0, 12.0)) == "vehicle_beside"
-    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None, beside=None)(beside, plan_at(2.0, 12.0)) is None
-    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(beside, plan_at(2.0, 12.0)) == "vehicle_beside"  # watched by default
+    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(beside, plan_at(2.0, 12.0)) is None  # not watched by default
     assert BevGuard("full", SIZE, PPM, vehicles_ahead=None, beside=SideZone(sweep_m=0.0, forecast_s=0.0))(beside, plan_at(2.0, 12.0)) is None  # only where it stands
     with pytest.raises(ValueError, match="margin_m"):
         SideZone(margin_m=-0.1)

@@ -431,15 +431,25 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     ahead = TeacherAgent(checkpoint=go_path)
     assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
     assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
-    # a car touching the ego's flank (vehicle_beside, watched by default) is a plain brake: the creep rule still
-    # frees a car that stands too long
+    # a car touching the ego's flank (vehicle_beside, watched when asked for) is a plain brake, which the creep
+    # rule overrides; named in guard_pauses, a pause that no creep overrides, for beside_give_up_s at most
     beside_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), -1.0, 1.0, 1.0)
     flank = dict(moving_vehicle, bev=obs["bev"].copy())
     flank["bev"][6, beside_rows, 51] = 255  # the pixel column whose centres lie 1.4 m to the ego's right, 0.35 m from its flank
-    beside = TeacherAgent(checkpoint=go_path)
+    standing_flank = dict(flank, speed=np.array([0.0], np.float32))
+    with_beside = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}, "beside": {}}
+    beside = TeacherAgent(checkpoint=go_path, guard=with_beside)
     assert beside.act(None, flank)[1] == -1.0 and beside.info["guard"] == "vehicle_beside"
-    assert TeacherAgent(checkpoint=go_path, guard={"vehicles_ahead": {}}).act(None, flank)[1] > 0.0  # not watched
-    assert max(beside.act(None, dict(flank, speed=np.array([0.0], np.float32)))[1] for _ in range(250)) > 0.0  # creeps
+    assert TeacherAgent(checkpoint=go_path).act(None, flank)[1] > 0.0  # not watched by default
+    assert max(beside.act(None, standing_flank)[1] for _ in range(250)) > 0.0  # creeps after 20 s
+    pausing = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"])
+    assert max(pausing.act(None, standing_flank)[1] for _ in range(600)) == -1.0  # 60 s: no creep
+    assert pausing.act(None, dict(standing_flank, bev=obs["bev"]))[1] > 0.0  # gone: it creeps at once (the time counted)
+    giving_up = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"], beside_give_up_s=30.0)
+    accel = [giving_up.act(None, standing_flank)[1] for _ in range(400)]
+    assert max(accel[:295]) == -1.0 and max(accel[305:]) > 0.0  # paused 30 s, then the creep rule rolls on
+    with pytest.raises(ValueError, match="beside_give_up_s"):
+        TeacherAgent(checkpoint=go_path, beside_give_up_s=-1.0)
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
                 {"beside": {"ahead_m": 1.0}}, {"beside": {"margin_m": -1.0}}):
         with pytest.raises(ValueError):
