@@ -45,6 +45,17 @@ GUARD_BRAKES = ("vehicle_ahead", "vehicle_beside")
 """The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
 
 
+def _check_finite(fields: object, names: tuple[str, ...], at_least: float | None = None) -> None:
+    """Raise ValueError unless each named attribute of ``fields`` is a finite number (not a
+    bool), and at least ``at_least`` where given."""
+    for name in names:
+        value = getattr(fields, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres")
+        if at_least is not None and value < at_least:
+            raise ValueError(f"{name}={value!r} is invalid: expected a finite number >= {at_least:g}")
+
+
 @dataclass(frozen=True)
 class SideZone:
     """Vehicles beside the ego that its plan would steer it into (a lane change into a car
@@ -73,10 +84,7 @@ class SideZone:
     min_speed_mps: float = 2.0
 
     def __post_init__(self):
-        for name in ("sweep_m", "margin_m", "rear_m", "front_m", "forecast_s", "min_speed_mps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
-                raise ValueError(f"{name}={value!r} is invalid: expected a finite number >= 0")
+        _check_finite(self, ("sweep_m", "margin_m", "rear_m", "front_m", "forecast_s", "min_speed_mps"), at_least=0.0)
 
 
 SIDE_ZONE = SideZone()
@@ -144,10 +152,7 @@ class Corridor:
     def __post_init__(self):
         if type(self.on_route) is not bool:
             raise ValueError(f"on_route={self.on_route!r} is invalid: expected true or false")
-        for name in ("ahead_m", "half_width_m", "back_m", "decel_mps2", "min_speed_mps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres")
+        _check_finite(self, ("ahead_m", "half_width_m", "back_m", "decel_mps2", "min_speed_mps"))
         if not (self.ahead_m >= 0.0 and self.half_width_m >= 0.0 and self.ahead_m + self.back_m > 0.0
                 and self.decel_mps2 >= 0.0 and self.min_speed_mps >= 0.0):
             raise ValueError(f"{self} is invalid: expected ahead_m >= 0, half_width_m >= 0, ahead_m + back_m > 0, "
@@ -346,19 +351,24 @@ class BevGuard:
             along, across = cos * dx + sin * dy, -sin * dx + cos * dy
             return bool(((along >= -back_m) & (along <= self.bumper_m) & (np.abs(across) <= half_width)).any())
 
+        # the plan's poses, found once: every 0.5 m of the sweep, then one per forecast time
+        sweep_arcs = np.arange(0.5, zone.sweep_m + 1e-9, 0.5)
+        speed = max(speed_mps, zone.min_speed_mps)
+        arcs = np.concatenate([sweep_arcs, [speed * time_s for time_s, _ in self._beside_forecasts]])
+        poses = None
         x, y = beside(self._beside_now)
         near = (x >= -self.bumper_m - zone.rear_m) & (x <= self.bumper_m + zone.front_m)
         x, y = x[near], y[near]
         if x.size:
             if ((np.abs(x) <= self.bumper_m) & (np.abs(y) <= half_width)).any():  # touching the box where it stands
                 return True
-            if in_boxes(x, y, path_poses(waypoints, np.arange(0.5, zone.sweep_m + 1e-9, 0.5)), 0.0):
+            poses = path_poses(waypoints, arcs)
+            if in_boxes(x, y, poses[:len(sweep_arcs)], 0.0):
                 return True
-        if not self._beside_forecasts:
-            return False
-        speed = max(speed_mps, zone.min_speed_mps)
-        for time_s, channel in self._beside_forecasts:
+        for j, (_, channel) in enumerate(self._beside_forecasts):
             x, y = beside(channel)
-            if x.size and in_boxes(x, y, path_poses(waypoints, np.array([speed * time_s])), self.bumper_m):
-                return True
+            if x.size:
+                poses = path_poses(waypoints, arcs) if poses is None else poses
+                if in_boxes(x, y, poses[len(sweep_arcs) + j:len(sweep_arcs) + j + 1], self.bumper_m):
+                    return True
         return False

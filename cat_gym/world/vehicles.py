@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from cat_gym.world.geometry import wrap_angle
 from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import (
     DT_S,
@@ -272,8 +273,7 @@ class BackgroundTraffic:
         p0 = t.lane_points[i]
         f = np.clip(u - k, 0.0, 1.0)[:, None]
         h0 = t.lane_point_yaw[i]
-        dh = (t.lane_point_yaw[i + 1] - h0 + np.pi) % (2.0 * np.pi) - np.pi
-        return p0 + (t.lane_points[i + 1] - p0) * f, (h0 + dh * f[:, 0] + np.pi) % (2.0 * np.pi) - np.pi
+        return p0 + (t.lane_points[i + 1] - p0) * f, wrap_angle(h0 + wrap_angle(t.lane_point_yaw[i + 1] - h0) * f[:, 0])
 
     def _update_poses(self, first: bool = False) -> None:
         t = self.town
@@ -855,13 +855,10 @@ def _traffic_step(lane, s, speed, cruise, length, width, next_lane, wait_s, xy, 
             if k < num_egos:
                 # its own box, a little larger (barely, for an ego standing still), slid along
                 # its way until it meets the ego's
+                hl, hw = box_hl, box_hw
                 if ego[k, 3] < CLEAR_JUNCTION_MPS:
-                    g = _path_box_hit(path_idx, path_d, n_path, 0.5 * length[i] + STANDING_EGO_MARGIN_M,
-                                      0.5 * width[i] + STANDING_EGO_MARGIN_M + abs(lateral[i]), ox, oy, ego[k, 2], 0.5 * ego[k, 4],
-                                      0.5 * ego[k, 5], points, point_yaw)
-                else:
-                    g = _path_box_hit(path_idx, path_d, n_path, box_hl, box_hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5],
-                                      points, point_yaw)
+                    hl, hw = 0.5 * length[i] + STANDING_EGO_MARGIN_M, 0.5 * width[i] + STANDING_EGO_MARGIN_M + abs(lateral[i])
+                g = _path_box_hit(path_idx, path_d, n_path, hl, hw, ox, oy, ego[k, 2], 0.5 * ego[k, 4], 0.5 * ego[k, 5], points, point_yaw)
                 if clear:
                     gj = g
                     if gj == np.inf and through > reach:
