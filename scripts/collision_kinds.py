@@ -16,6 +16,10 @@ the ego's) are sorted into:
 ``creeping``: the ego never drove faster than 1.6 m/s in the traced seconds (the creep
 rule's 1 m/s, and the first metres after a stop); ``beside brake``: the teacher's guard
 said ``vehicle_beside`` at least once in them.
+
+Traces that log standstills (10 s or more, since 2026-12-18) add where the time went:
+``stood s`` the seconds stood in them, ``stood s: <reason>`` the part under each of the
+agent's guard reasons (``none``: without one), and ``stops of 60 s or more`` their count.
 """
 
 from __future__ import annotations
@@ -33,6 +37,13 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
         for line in lines:
             entry = json.loads(line)
             if repetitions is not None and int(entry["repetition"]) not in repetitions:
+                continue
+            if "stop" in entry:
+                stop = entry["stop"]
+                counts["stood s"] += round(float(stop["duration_s"]))
+                for reason, seconds in stop["guard_s"].items():
+                    counts[f"stood s: {reason}"] += round(float(seconds))
+                counts["stops of 60 s or more"] += float(stop["duration_s"]) >= 60.0
                 continue
             kind = entry["infraction"]["kind"]
             counts[kind] += 1

@@ -160,3 +160,42 @@ def test_trace_keeps_the_agents_scalars_and_labels():
     info = {"brake_prob": np.float32(0.25), "guard": "pedestrian", "stopped": True, "waypoints": np.stack([np.arange(1.0, 11.0), np.zeros(10)], 1),
             "command_probs": np.zeros(6), "nothing": None}
     assert _agent_scalars(info) == {"brake_prob": 0.25, "guard": "pedestrian", "plan_mps": 4.0}
+
+
+def test_trace_writes_where_the_ego_stood_long():
+    """A standstill of min_stop_s or more gets an entry with its start, length and guard
+    seconds; a shorter one none; one cut by the route's end comes from finish()."""
+    import gymnasium as gym
+
+    from cat_gym.benchmark.trace import InfractionTrace
+
+    env = gym.make("CatUrban-Teacher-v0", town="Town02", traffic="empty")
+    env.reset(seed=0)
+    trace = InfractionTrace(min_stop_s=2.0)
+    brake, go = np.array([0.0, -1.0]), np.array([0.0, 0.6])
+    entries = []
+    for _ in range(25):  # 2.5 s stood (the ego starts at rest), then drive off
+        entries += trace.after_step(env, brake, {"guard": "red_light", "waypoints": np.zeros((10, 2))})
+        env.step(brake)
+    assert entries == []
+    for _ in range(20):
+        env.step(go)
+        entries += trace.after_step(env, go, {})
+    stops = [e["stop"] for e in entries if "stop" in e]
+    assert len(stops) == 1 and stops[0]["ended"] == "moved"
+    stop = stops[0]
+    assert stop["duration_s"] == pytest.approx(2.5) and stop["guard_s"] == {"red_light": 2.5} and stop["plan_mps"] == 0.0
+    assert stop["t"] <= 0.1 and stop["vehicles"] == [] and isinstance(stop["pedestrians"], list)
+    for _ in range(15):  # stopped again, 1.5 s: too short
+        env.step(brake)
+        entries += trace.after_step(env, brake, {})
+    moving = next(i for i, e in enumerate(entries) if "stop" in e)
+    assert trace.finish(env) == [] and entries[moving + 1:] == []
+    for _ in range(30):
+        env.step(brake)
+        trace.after_step(env, brake, {})
+    (last,) = trace.finish(env)
+    assert last["stop"]["ended"] == "route_end" and last["stop"]["guard_s"] == {"none": last["stop"]["duration_s"]}
+    assert last["stop"]["duration_s"] >= 3.0 and trace.finish(env) == []
+    with pytest.raises(ValueError, match="min_stop_s"):
+        InfractionTrace(min_stop_s=0)

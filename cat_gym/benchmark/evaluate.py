@@ -11,9 +11,9 @@ the rest. A route whose agent or simulator raises is recorded with status
 ``failed`` (its route completion so far, DS 0, and the error) and the suite goes
 on. ``results.json`` (DESIGN section 6: agent, suite, repetitions, route records,
 summary) is rewritten atomically after each task. With ``trace``, the context of each
-counted infraction goes to ``trace.jsonl`` (``cat_gym.benchmark.trace``), each route's
-entries just before its record (a kill between the two repeats that route's entries
-when the evaluation resumes).
+counted infraction and of each long standstill goes to ``trace.jsonl``
+(``cat_gym.benchmark.trace``), each route's entries just before its record (a kill
+between the two repeats that route's entries when the evaluation resumes).
 """
 
 from __future__ import annotations
@@ -125,6 +125,8 @@ class _Worker:
                     traced += self.trace.after_step(env, action, getattr(self.agent, "info", None))
                 if terminated or truncated:
                     record = info.get("score") or env.score_record("failed")
+            if self.trace is not None:
+                traced += self.trace.finish(env)
             record = dict(record)
         except Exception as exc:  # a crash of the agent or the simulator is that route's failure
             record = _failed_record(spec, env, exc)

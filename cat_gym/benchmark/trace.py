@@ -18,6 +18,15 @@ each new infraction of a ``TRACED_KINDS`` kind, ``InfractionTrace`` writes one e
   guard's reason to stop, ``guard``, while it has one), plus ``plan_mps`` (the
   speed its ``waypoints`` ask for: mean step / 0.25 s) when the agent reports waypoints.
 
+A score also hides where a drive's time went (a timeout says only that it ran out). So
+each standstill (under ``STOP_MPS``) of ``min_stop_s`` or more gets an entry too, with
+``stop`` in place of ``infraction``: its start ``t``, ``duration_s``, ``x``, ``y``,
+``lateral_m`` and ``heading_deg`` where it began; ``guard_s``, the seconds stood under each
+of the agent's ``guard`` reasons (``none`` without one); ``plan_mps``, the median speed
+the agent's waypoints asked for while it stood; ``ended``, ``moved`` or ``route_end``; and
+the vehicles and pedestrians (up to ``NEARBY``, nearest first, within ``NEARBY_M``) in
+the ego frame as it ended, like ``actor`` above (vehicles with their ``why``).
+
 The entries go to ``trace.jsonl`` in the evaluation folder, one JSON line each, with
 the route and repetition. Tracing reads the env and the agent and changes nothing:
 the scores are the same with and without it.
@@ -26,7 +35,7 @@ the scores are the same with and without it.
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from typing import Any
 
 import numpy as np
@@ -38,6 +47,10 @@ from policies.controller import plan_speed_mps
 TRACE = "trace.jsonl"
 TRACED_KINDS = ("pedestrian", "vehicle", "layout", "red_light", "route_deviation", "timeout", "blocked")
 """Every infraction kind but ``outside_lane`` (reported per stretch of road, many times a route)."""
+STOP_MPS = 0.1
+"""Under this speed the ego stands (the blocked criterion's threshold, too)."""
+MIN_STOP_S = 10.0
+NEARBY, NEARBY_M = 3, 15.0
 
 
 def _agent_scalars(info: Any) -> dict[str, float | str]:
@@ -61,18 +74,56 @@ class InfractionTrace:
     """Collects the context of each new infraction along one route (see the module docstring).
 
     ``reset()`` at the start of a route, ``after_step(env, action, agent_info)`` after
-    each ``env.step``; it returns the entries of the infractions that step added.
+    each ``env.step``; it returns the entries of the infractions that step added (and of
+    a long standstill that step ended). ``finish(env)`` after the route's last step
+    returns the entry of a long standstill the route ended in.
     """
 
-    def __init__(self, seconds: float = 3.0, dt_s: float = 0.1):
+    def __init__(self, seconds: float = 3.0, dt_s: float = 0.1, min_stop_s: float = MIN_STOP_S):
         if not seconds > 0:
             raise ValueError(f"seconds={seconds!r} is invalid: expected a number > 0")
+        if not min_stop_s > 0:
+            raise ValueError(f"min_stop_s={min_stop_s!r} is invalid: expected a number > 0")
         self.history: deque[dict[str, float]] = deque(maxlen=max(1, int(round(seconds / dt_s))))
+        self.dt_s, self.min_stop_s = dt_s, min_stop_s
         self._seen = 0
+        self._stop: dict[str, Any] | None = None
 
     def reset(self) -> None:
         self.history.clear()
         self._seen = 0
+        self._stop = None
+
+    def finish(self, env) -> list[dict[str, Any]]:
+        """The entry of the standstill the route ended in, if it lasted ``min_stop_s``."""
+        return self._end_stop(env.unwrapped.world, "route_end")
+
+    def _track_stop(self, world, tick: dict[str, Any]) -> list[dict[str, Any]]:
+        if tick["speed"] >= STOP_MPS:
+            return self._end_stop(world, "moved")
+        if self._stop is None:
+            self._stop = {"t": tick["t"], "x": round(float(world.ego[0]), 2), "y": round(float(world.ego[1]), 2),
+                          "lateral_m": tick["lateral_m"], "heading_deg": tick["heading_deg"], "ticks": 0,
+                          "guard_s": Counter(), "plan": []}
+        stop = self._stop
+        stop["ticks"] += 1
+        stop["guard_s"][str(tick.get("guard", "none"))] += 1
+        if "plan_mps" in tick:
+            stop["plan"].append(tick["plan_mps"])
+        return []
+
+    def _end_stop(self, world, how: str) -> list[dict[str, Any]]:
+        stop, self._stop = self._stop, None
+        if stop is None or stop["ticks"] * self.dt_s < self.min_stop_s - 1e-9:
+            return []
+        out = {k: stop[k] for k in ("t", "x", "y", "lateral_m", "heading_deg")}
+        out["duration_s"] = round(stop["ticks"] * self.dt_s, 1)
+        out["guard_s"] = {k: round(n * self.dt_s, 1) for k, n in stop["guard_s"].most_common()}
+        if stop["plan"]:
+            out["plan_mps"] = round(float(np.median(stop["plan"])), 3)
+        out["ended"] = how
+        out.update(_nearby(world))
+        return [{"stop": out}]
 
     def after_step(self, env, action: np.ndarray, agent_info: Any) -> list[dict[str, Any]]:
         env = env.unwrapped
@@ -94,7 +145,33 @@ class InfractionTrace:
                 entry["actor"] = actor
             entries.append(entry)
         self._seen = len(infractions)
-        return entries
+        return entries + self._track_stop(world, tick)
+
+
+def _nearby(world, n: int = NEARBY, radius_m: float = NEARBY_M) -> dict[str, list[dict[str, Any]]]:
+    """The ``n`` nearest vehicles and pedestrians within ``radius_m`` of the ego, in its frame."""
+    x, y, yaw = (float(v) for v in world.ego[:3])
+    out: dict[str, list[dict[str, Any]]] = {}
+    for kind, group in (("vehicles", world.traffic), ("pedestrians", world.pedestrians)):
+        pose = np.asarray(group.pose, dtype=float).reshape(-1, 3)
+        if not len(pose):
+            out[kind] = []
+            continue
+        local = world_to_ego(pose[:, :2], x, y, yaw)
+        dist = np.hypot(local[:, 0], local[:, 1])
+        speed = group.speed if kind == "vehicles" else group.current_speed()
+        near = []
+        for i in np.argsort(dist)[:n]:
+            if dist[i] > radius_m:
+                break
+            entry = {"id": int(group.id[i]), "x_m": round(float(local[i, 0]), 2), "y_m": round(float(local[i, 1]), 2),
+                     "heading_deg": round(math.degrees(wrap_angle(float(pose[i, 2]) - yaw)), 1), "speed": round(float(speed[i]), 3)}
+            if kind == "vehicles":
+                entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
+                entry["why"] = WHY_NAMES[int(group.why[i])]
+            near.append(entry)
+        out[kind] = near
+    return out
 
 
 def _actor(world, actor_id: int) -> dict[str, Any] | None:
