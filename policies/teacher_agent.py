@@ -132,6 +132,13 @@ class TeacherAgent:
             pause the car (counted since the car last moved at 0.5 m/s or more) before it
             becomes a plain brake again, which the creep rule overrides (a car that stands
             for the ego beside it waits for the ego in turn); None: no limit.
+        beside_release_m: with ``beside_give_up_s``, what giving up means: None (as in
+            ``results/lane_change/beside_pause_longest6_rep0.json``), a plain brake, and the
+            pause comes back as soon as the car has moved at 0.5 m/s (the creep rule's 1 m/s
+            does), so a car standing for the ego held it again after every creep; metres:
+            the zone is not watched at all (neither pause nor brake) until the car has
+            driven this far since it gave up (past the car it waited for; the other
+            corridors still watch).
         route_keeper: a ``policies.route_keeper.RouteKeeper`` that moves the plan back
             towards the route (read off the BEV's route channel) when the controller's aim
             waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),
@@ -153,7 +160,8 @@ class TeacherAgent:
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  brake_threshold: float | None = 0.5, creep_over_brake: bool = True,
                  guard: bool | Mapping[str, Any] | None = True, route_keeper: bool | Mapping[str, Any] | None = True,
-                 guard_pauses: Sequence[str] = ("red_light",), beside_give_up_s: float | None = None):
+                 guard_pauses: Sequence[str] = ("red_light",), beside_give_up_s: float | None = None,
+                 beside_release_m: float | None = None):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -185,7 +193,12 @@ class TeacherAgent:
                                              or not beside_give_up_s >= 0.0):
             raise ValueError(f"beside_give_up_s={beside_give_up_s!r} is invalid: expected seconds >= 0 or None")
         self.beside_give_up_s = None if beside_give_up_s is None else float(beside_give_up_s)
+        if beside_release_m is not None and (isinstance(beside_release_m, bool) or not isinstance(beside_release_m, (int, float))
+                                             or not beside_release_m > 0.0):
+            raise ValueError(f"beside_release_m={beside_release_m!r} is invalid: expected metres > 0 or None")
+        self.beside_release_m = None if beside_release_m is None else float(beside_release_m)
         self._beside_paused_s = 0.0
+        self._released_m: float | None = None  # metres driven since giving up (beside_release_m), None: not given up
         self.info: dict[str, Any] = {}
 
     def dataset_settings(self) -> dict[str, Any]:
@@ -195,6 +208,7 @@ class TeacherAgent:
     def reset(self, env) -> None:
         self.controller.reset()
         self._beside_paused_s = 0.0
+        self._released_m = None
         self.info = {}
 
     @torch.no_grad()
@@ -230,12 +244,23 @@ class TeacherAgent:
         if self.guard is not None:
             reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(speed_mps), speed_mps=speed_mps)
             self.info["guard"] = reason
+            if self._released_m is not None:
+                self._released_m += speed_mps * self.controller.dt_s
+                if self._released_m >= self.beside_release_m:
+                    self._released_m = None
             if speed_mps >= 0.5:
                 self._beside_paused_s = 0.0
             gave_up = False
             if reason == "vehicle_beside" and reason in self.guard_pauses and self.beside_give_up_s is not None:
-                self._beside_paused_s += self.controller.dt_s
-                gave_up = self._beside_paused_s > self.beside_give_up_s
+                if self._released_m is not None:
+                    reason = None  # given up: not watched until the car has driven beside_release_m
+                else:
+                    self._beside_paused_s += self.controller.dt_s
+                    gave_up = self._beside_paused_s > self.beside_give_up_s
+                    if gave_up and self.beside_release_m is not None:
+                        self._released_m, self._beside_paused_s, reason = 0.0, 0.0, None
+            if self._released_m is not None:
+                self.info["beside_released_m"] = self._released_m
             if reason in self.guard_pauses and not gave_up:
                 pause = True
             elif reason in GUARD_BRAKES:  # a plain brake, as the classifier's

@@ -450,6 +450,18 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     assert max(accel[:295]) == -1.0 and max(accel[305:]) > 0.0  # paused 30 s, then the creep rule rolls on
     with pytest.raises(ValueError, match="beside_give_up_s"):
         TeacherAgent(checkpoint=go_path, beside_give_up_s=-1.0)
+    # with beside_release_m, giving up lets the plan drive (no brake, not just creeps) until the car has driven that far
+    releasing = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"], beside_give_up_s=30.0,
+                             beside_release_m=5.0)
+    accel = [releasing.act(None, standing_flank)[1] for _ in range(400)]
+    assert max(accel[:295]) == -1.0 and min(accel[305:]) > 0.0 and releasing.info["beside_released_m"] == 0.0
+    slow_flank = dict(flank, speed=np.array([1.0], np.float32))
+    accel = [releasing.act(None, slow_flank)[1] for _ in range(60)]  # 0.1 m a tick
+    assert min(accel[:45]) > 0.0 and max(accel[55:]) == -1.0 and "beside_released_m" not in releasing.info
+    releasing.reset(None)
+    assert releasing.act(None, standing_flank)[1] == -1.0
+    with pytest.raises(ValueError, match="beside_release_m"):
+        TeacherAgent(checkpoint=go_path, beside_release_m=0.0)
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
                 {"beside": {"ahead_m": 1.0}}, {"beside": {"margin_m": -1.0}}):
         with pytest.raises(ValueError):
