@@ -302,12 +302,14 @@ class BevGuard:
                                                   reach, reach)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
-                 speed_mps: float = 0.0) -> str | None:
+                 speed_mps: float = 0.0, beside_standing: bool = True) -> str | None:
         """The first watched corridor with a hit in ``bev`` (C, H, W) uint8 along the plan
         ``waypoints`` (K, 2) ego-frame (None: straight ahead), or None. ``creeping``: the
         controller creeps (or will this tick), so the vehicle corridor is watched too, and
         the vehicles-ahead corridor is not. ``speed_mps``: the ego's speed (the
-        vehicles-ahead corridor's length and minimum speed)."""
+        vehicles-ahead corridor's length and minimum speed). ``beside_standing=False``: the
+        zone beside the ego counts only moving vehicles (the forecast pixels that
+        ``vehicles_t0`` does not also cover; a standing car's forecasts lie where it stands)."""
         bev = np.asarray(bev)
         if bev.ndim != 3 or bev.shape[1:] != (self.size_px, self.size_px):
             raise ValueError(f"bev must be (C, {self.size_px}, {self.size_px}), got shape {bev.shape}")
@@ -329,17 +331,21 @@ class BevGuard:
             inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + ahead)
             if inside.any():
                 return reason
-        if self.beside is not None and self._beside_hit(bev, waypoints, min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS)):
+        if self.beside is not None and self._beside_hit(bev, waypoints, min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS),
+                                                        bool(beside_standing)):
             return "vehicle_beside"
         return None
 
-    def _beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None, speed_mps: float) -> bool:
-        """Whether a vehicle pixel beside the ego lies in one of the ``SideZone``'s boxes."""
+    def _beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None, speed_mps: float, standing: bool = True) -> bool:
+        """Whether a vehicle pixel beside the ego lies in one of the ``SideZone``'s boxes
+        (``standing=False``: only the pixels of moving vehicles)."""
         zone, (rows, cols) = self.beside, self._beside_window
         half_width = 0.5 * EGO_WIDTH_M + zone.margin_m
+        now = None if standing else bev[self._beside_now, rows, cols] > 0
 
         def beside(channel):
-            hit_rows, hit_cols = np.nonzero(bev[channel, rows, cols] > 0)
+            occupied = bev[channel, rows, cols] > 0
+            hit_rows, hit_cols = np.nonzero(occupied if now is None else occupied & ~now)
             x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
             y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
             keep = np.abs(y) > 0.5 * EGO_WIDTH_M
@@ -356,7 +362,7 @@ class BevGuard:
         speed = max(speed_mps, zone.min_speed_mps)
         arcs = np.concatenate([sweep_arcs, [speed * time_s for time_s, _ in self._beside_forecasts]])
         poses = None
-        x, y = beside(self._beside_now)
+        x, y = beside(self._beside_now) if standing else (np.empty(0), np.empty(0))
         near = (x >= -self.bumper_m - zone.rear_m) & (x <= self.bumper_m + zone.front_m)
         x, y = x[near], y[near]
         if x.size:

@@ -136,9 +136,9 @@ class TeacherAgent:
             ``results/lane_change/beside_pause_longest6_rep0.json``), a plain brake, and the
             pause comes back as soon as the car has moved at 0.5 m/s (the creep rule's 1 m/s
             does), so a car standing for the ego held it again after every creep; metres:
-            the zone is not watched at all (neither pause nor brake) until the car has
-            driven this far since it gave up (past the car it waited for; the other
-            corridors still watch).
+            the zone counts only moving vehicles (``BevGuard(beside_standing=False)``)
+            until the car has driven this far since it gave up: it drives past the
+            standing car it waited for, and still waits for one coming.
         route_keeper: a ``policies.route_keeper.RouteKeeper`` that moves the plan back
             towards the route (read off the BEV's route channel) when the controller's aim
             waypoint strays more than ``max_offset_m`` from it: ``True`` (its defaults),
@@ -242,23 +242,22 @@ class TeacherAgent:
                 self.info["route_offset_m"] = offset
         pause = False
         if self.guard is not None:
-            reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(speed_mps), speed_mps=speed_mps)
-            self.info["guard"] = reason
             if self._released_m is not None:
                 self._released_m += speed_mps * self.controller.dt_s
                 if self._released_m >= self.beside_release_m:
                     self._released_m = None
+            reason = self.guard(obs["bev"], waypoints, creeping=self.controller.creeping(speed_mps), speed_mps=speed_mps,
+                                beside_standing=self._released_m is None)
+            self.info["guard"] = reason
             if speed_mps >= 0.5:
                 self._beside_paused_s = 0.0
             gave_up = False
-            if reason == "vehicle_beside" and reason in self.guard_pauses and self.beside_give_up_s is not None:
-                if self._released_m is not None:
-                    reason = None  # given up: not watched until the car has driven beside_release_m
-                else:
-                    self._beside_paused_s += self.controller.dt_s
-                    gave_up = self._beside_paused_s > self.beside_give_up_s
-                    if gave_up and self.beside_release_m is not None:
-                        self._released_m, self._beside_paused_s, reason = 0.0, 0.0, None
+            if reason == "vehicle_beside" and reason in self.guard_pauses and self.beside_give_up_s is not None \
+                    and self._released_m is None:  # (given up, the zone counted only moving vehicles: a pause as any other)
+                self._beside_paused_s += self.controller.dt_s
+                gave_up = self._beside_paused_s > self.beside_give_up_s
+                if gave_up and self.beside_release_m is not None:
+                    self._released_m, self._beside_paused_s, reason, gave_up = 0.0, 0.0, None, False
             if self._released_m is not None:
                 self.info["beside_released_m"] = self._released_m
             if reason in self.guard_pauses and not gave_up:

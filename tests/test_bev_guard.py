@@ -248,6 +248,10 @@ def test_a_lane_change_into_a_car_alongside_asks_for_a_stop(renderer):
     assert guard(from_behind, plan_at(4.0, 12.0), speed_mps=4.0) == "vehicle_beside"
     assert guard(from_behind, plan_at(4.0), speed_mps=4.0) is None
     assert guard(bev(-6.0, 3.5, 4.0, ego_mps=4.0), plan_at(4.0, 12.0), speed_mps=4.0) is None  # as slow as the ego: it stays behind
+    # beside_standing=False (the teacher after giving up a wait): a standing car is passed, a moving one still waited for
+    assert guard(beside, plan_at(2.0, 12.0), beside_standing=False) is None
+    assert guard(from_behind, plan_at(4.0, 12.0), speed_mps=4.0, beside_standing=False) == "vehicle_beside"
+    assert guard(alongside, plan_at(8.0, 12.0), speed_mps=8.0, beside_standing=False) == "vehicle_beside"
     history = BevRenderer(straight_town(), size_px=SIZE, pixels_per_meter=PPM, ego_offset_px=bev_ego_offset_px(SIZE), channels="history")
     no_forecasts = BevGuard("history", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, beside=SIDE_ZONE)
     assert no_forecasts(bev(-6.0, 3.5, 10.0, ego_mps=4.0, preset=history), plan_at(4.0, 12.0), speed_mps=4.0) is None
