@@ -39,7 +39,7 @@ LIGHTS_NOW = BEV_CHANNEL_NAMES.index("lights_t0")
 ROUTE = BEV_CHANNEL_NAMES.index("route")
 RED_VALUE = LIGHT_VALUES[LIGHT_RED]
 FORECASTS = tuple((time_s, BEV_CHANNEL_NAMES.index(f"forecast_t+{time_s:.1f}")) for time_s in FORECAST_TIMES_S)
-GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead", "vehicle_beside")
+GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead", "vehicle_beside", "pedestrian_beside")
 """What ``BevGuard`` may answer (None: no stop)."""
 GUARD_BRAKES = ("vehicle_ahead", "vehicle_beside")
 """The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
@@ -96,6 +96,42 @@ alongside in the next lane: 16 while moving, the other car faster in all (4-15 m
 and 27 after a standstill half in the next lane, rolling into the car beside it after a
 red light or by the creep rule. Every other corridor starts at the front bumper, so a
 car alongside was never in one. What it did: ``results/lane_change/README.md``."""
+
+
+@dataclass(frozen=True)
+class PedestrianZone:
+    """Pedestrians beside the ego that its side would sweep into along the plan, in metres.
+
+    On longest6 (3 repetitions, ``results/standing_ego/teacher_longest6_3reps_trace.jsonl``)
+    all 9 of the teacher's pedestrian collisions came in turns at 0.8-2.8 m/s, the
+    pedestrian standing (waiting for the ego, 0.5 m from its box) beside the front corner
+    on the outside of the turn or beside the flank on the inside: the simulator's
+    kinematics turn the car about a point near its rear, so the whole flank ahead of it
+    slides into the turn, and the pedestrian corridor (ahead of the bumper, along the
+    path) never saw them. The zone reads the ``pedestrians_t0`` pixels beside the ego
+    (``|y|`` beyond half its width) from its rear to ``front_m`` beyond the front bumper,
+    and asks whether one lies inside the ego's whole box, ``margin_m`` wider each side,
+    at the plan's poses every ``step_m`` for ``sweep_m``, each box turned by how much the
+    plan has turned since the ego's pose (so the box keeps the angle between the car and
+    its path that it has now: the slip of the turn). A pedestrian's BEV box is at least
+    1.6 m across (Roach's doubled radius), so a margin of 0.1 m stops the ego about 0.4 m
+    from a pedestrian's body."""
+
+    sweep_m: float = 2.0
+    step_m: float = 0.25
+    margin_m: float = 0.1
+    front_m: float = 1.0
+
+    def __post_init__(self):
+        _check_finite(self, ("sweep_m", "step_m", "front_m"), at_least=0.0)
+        _check_finite(self, ("margin_m",), at_least=-0.5 * EGO_WIDTH_M)
+        if not self.step_m > 0.0:
+            raise ValueError(f"step_m={self.step_m!r} is invalid: expected metres > 0")
+
+
+PEDESTRIAN_ZONE = PedestrianZone()
+"""Default zone for pedestrians beside the ego (``pedestrian_beside``, a hold;
+``TeacherAgent(guard={..., "pedestrians_beside": {}})``; not watched unless asked for)."""
 
 
 def route_channel(bev_channels: str) -> int | None:
@@ -250,7 +286,8 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
 class BevGuard:
     """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
     (only asked while creeping), ``"vehicle_ahead"`` (only asked while not creeping),
-    ``"vehicle_beside"`` (``SideZone``, asked last) or None.
+    ``"vehicle_beside"`` (``SideZone``), ``"pedestrian_beside"`` (``PedestrianZone``, asked
+    last) or None.
 
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
@@ -264,12 +301,14 @@ class BevGuard:
         pedestrians, red_lights, vehicles, vehicles_ahead: the corridors to watch (None:
             not watched); vehicles only while creeping, vehicles_ahead only while not.
         beside: the ``SideZone`` to watch (None: not watched), at any speed.
+        pedestrians_beside: the ``PedestrianZone`` to watch (None: not watched), asked after
+            every other check.
     """
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
                  vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR,
-                 beside: SideZone | None = None):
+                 beside: SideZone | None = None, pedestrians_beside: PedestrianZone | None = None):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]
@@ -300,6 +339,13 @@ class BevGuard:
                      + beside.margin_m)
             self._beside_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m - beside.rear_m,
                                                   reach, reach)
+        self.pedestrians_beside = pedestrians_beside
+        if pedestrians_beside is not None:
+            if not isinstance(pedestrians_beside, PedestrianZone):
+                raise ValueError(f"pedestrians_beside={pedestrians_beside!r} is invalid: expected a PedestrianZone or None")
+            self._pedestrians_now = kept.index(PEDESTRIANS_NOW)
+            reach = self.bumper_m + pedestrians_beside.front_m + pedestrians_beside.sweep_m + EGO_WIDTH_M + pedestrians_beside.margin_m
+            self._pedestrian_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m, reach, reach)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
                  speed_mps: float = 0.0, beside_standing: bool = True) -> str | None:
@@ -334,7 +380,30 @@ class BevGuard:
         if self.beside is not None and self._beside_hit(bev, waypoints, min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS),
                                                         bool(beside_standing)):
             return "vehicle_beside"
+        if self.pedestrians_beside is not None and self._pedestrian_beside_hit(bev, waypoints):
+            return "pedestrian_beside"
         return None
+
+    def _pedestrian_beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None) -> bool:
+        """Whether a pedestrian pixel beside the ego lies in its box along the plan (``PedestrianZone``)."""
+        zone, (rows, cols) = self.pedestrians_beside, self._pedestrian_window
+        hit_rows, hit_cols = np.nonzero(bev[self._pedestrians_now, rows, cols] > 0)
+        if hit_rows.size == 0:
+            return False
+        x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
+        y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
+        half_length, half_width = self.bumper_m + zone.margin_m, 0.5 * EGO_WIDTH_M + zone.margin_m
+        # only pixels the box does not cover already: a pedestrian waiting beside the ego is passed
+        keep = ~((np.abs(x) <= half_length) & (np.abs(y) <= half_width))
+        x, y = x[keep], y[keep]
+        if x.size == 0:
+            return False
+        poses = path_poses(waypoints, np.arange(0.0, zone.sweep_m + 1e-9, zone.step_m))
+        yaw = poses[:, 2] - poses[0, 2]  # the box keeps the angle it has now to its path
+        cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        dx, dy = x[None] - poses[:, 0, None], y[None] - poses[:, 1, None]
+        along, across = cos * dx + sin * dy, -sin * dx + cos * dy
+        return bool(((np.abs(along) <= half_length) & (np.abs(across) <= half_width)).any())
 
     def _beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None, speed_mps: float, standing: bool = True) -> bool:
         """Whether a vehicle pixel beside the ego lies in one of the ``SideZone``'s boxes

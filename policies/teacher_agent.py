@@ -41,24 +41,24 @@ def load_teacher(path: str | os.PathLike):
 def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
     """The ``BevGuard`` of a ``guard`` argument (see ``TeacherAgent``) for a BEV of
     ``env_settings`` (``bev_channels``, ``bev_size``, ``pixels_per_meter``), or None."""
-    from policies.bev_guard import (PEDESTRIAN_CORRIDOR, RED_LINE_CORRIDOR, SIDE_ZONE, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR, BevGuard,
-                                    Corridor, SideZone)
+    from policies.bev_guard import (PEDESTRIAN_CORRIDOR, PEDESTRIAN_ZONE, RED_LINE_CORRIDOR, SIDE_ZONE, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR,
+                                    BevGuard, Corridor, PedestrianZone, SideZone)
 
     if guard is None or guard is False:
         return None
     if guard is True:
         guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}
-    keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead", "beside")
+    keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead", "beside", "pedestrians_beside")
     if not isinstance(guard, Mapping) or set(guard) - set(keys):
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
     corridors = {}
     for key, default in (("pedestrians", PEDESTRIAN_CORRIDOR), ("red_lights", RED_LINE_CORRIDOR), ("vehicles", VEHICLE_CORRIDOR),
-                         ("vehicles_ahead", VEHICLE_AHEAD_CORRIDOR), ("beside", SIDE_ZONE)):
+                         ("vehicles_ahead", VEHICLE_AHEAD_CORRIDOR), ("beside", SIDE_ZONE), ("pedestrians_beside", PEDESTRIAN_ZONE)):
         fields = guard.get(key)
         if fields is None:
             corridors[key] = None
             continue
-        kind = SideZone if key == "beside" else Corridor
+        kind = {"beside": SideZone, "pedestrians_beside": PedestrianZone}.get(key, Corridor)
         names = [f.name for f in dataclasses.fields(kind)]
         if not isinstance(fields, Mapping):
             raise ValueError(f"guard[{key!r}]={fields!r} is invalid: expected a dict of {kind.__name__} fields")
@@ -118,7 +118,8 @@ class TeacherAgent:
             watches the vehicles-ahead corridor too (results recorded before with the
             default guard say ``{"pedestrians": {}, "red_lights": {}}``). The zone beside the
             ego (``"beside"``: ``SideZone`` fields) is watched only when asked for
-            (``results/lane_change/``).
+            (``results/lane_change/``), and so is the zone for pedestrians beside it
+            (``"pedestrians_beside"``: ``PedestrianZone`` fields; its stop is a hold).
         guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``,
             ``"vehicle_beside"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the

@@ -9,10 +9,11 @@ import pytest
 
 from cat_gym.presets import bev_ego_offset_px
 from cat_gym.sensors import BevRenderer
-from cat_gym.world.kinematics import EGO_LENGTH_M
+from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
 from cat_gym.world.state import LIGHT_GREEN, LIGHT_RED
 from policies.controller import WaypointController
-from policies.bev_guard import SIDE_ZONE, BevGuard, Corridor, SideZone, corridor_slices, path_coordinates, path_poses
+from policies.bev_guard import (PEDESTRIAN_ZONE, SIDE_ZONE, BevGuard, Corridor, PedestrianZone, SideZone, corridor_slices, path_coordinates,
+                               path_poses)
 
 from town_fixture import snapshot, straight_town
 
@@ -262,6 +263,38 @@ def test_a_lane_change_into_a_car_alongside_asks_for_a_stop(renderer):
         SideZone(margin_m=-0.1)
     with pytest.raises(ValueError, match="beside"):
         BevGuard("full", SIZE, PPM, beside={"sweep_m": 4.0})
+
+
+def test_a_turn_that_would_sweep_the_side_into_a_pedestrian_asks_for_a_stop(renderer):
+    """The teacher's pedestrian collisions on longest6 were turns at 1-3 m/s into a pedestrian
+    waiting 0.5 m beside the flank: the car moves 15-20 degrees off its heading in a turn
+    (the plan starts turned by that much), so its side slides into the turn."""
+    guard = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, pedestrians_beside=PEDESTRIAN_ZONE)
+    ego = (50.0, -1.75, 0.0)
+
+    def turn(right, slip_deg=17.0, radius=10.0):
+        """A plan along a circle of ``radius`` that starts ``slip_deg`` off the ego's heading."""
+        side = -1.0 if right else 1.0
+        s = 2.0 * 0.25 * np.arange(1, 11)
+        arc = np.stack([radius * np.sin(s / radius), side * radius * (1.0 - np.cos(s / radius))], axis=1)
+        a = np.radians(side * slip_deg)
+        return arc @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+
+    def bev(dx, gap_m):
+        """A pedestrian standing ``gap_m`` (centre to flank) to the ego's right, ``dx`` ahead of its centre."""
+        return renderer.render([snapshot(ego=ego, pedestrians=[(ego[0] + dx, ego[1] - 0.5 * EGO_WIDTH_M - gap_m, 0.0, 0.0)])], route_ahead())
+
+    waiting = bev(-0.5, 0.65)  # where a pedestrian stops for the ego (its radius and 0.3 m from the box)
+    assert guard(waiting, turn(right=True)) == "pedestrian_beside"  # the inside of a right turn sweeps into it
+    assert guard(waiting, turn(right=False)) is None and guard(waiting, STRAIGHT) is None  # turning away, or passing it
+    assert guard(bev(-0.5, 1.2), turn(right=True)) is None  # far enough
+    corner = bev(BUMPER + 0.5, 0.45)  # beside the path just ahead of the front corner
+    assert guard(corner, STRAIGHT) == "pedestrian_beside" and guard(corner, turn(right=False)) == "pedestrian_beside"
+    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(waiting, turn(right=True)) is None  # not watched by default
+    with pytest.raises(ValueError, match="step_m"):
+        PedestrianZone(step_m=0.0)
+    with pytest.raises(ValueError, match="pedestrians_beside"):
+        BevGuard("full", SIZE, PPM, pedestrians_beside={"sweep_m": 2.0})
 
 
 def test_guard_checks_its_inputs():
