@@ -108,22 +108,21 @@ class PedestrianZone:
     on the outside of the turn or beside the flank on the inside: the simulator's
     kinematics turn the car about a point near its rear, so the whole flank ahead of it
     slides into the turn, and the pedestrian corridor (ahead of the bumper, along the
-    path) never saw them. The zone reads the ``pedestrians_t0`` pixels beside the ego
-    (``|y|`` beyond half its width) from its rear to ``front_m`` beyond the front bumper,
-    and asks whether one lies inside the ego's whole box, ``margin_m`` wider each side,
+    path) never saw them. The zone reads the ``pedestrians_t0`` pixels outside the ego's
+    box where it stands (a pedestrian waiting beside a car that goes straight on is
+    passed) and asks whether one lies inside the ego's box, ``margin_m`` larger each way,
     at the plan's poses every ``step_m`` for ``sweep_m``, each box turned by how much the
     plan has turned since the ego's pose (so the box keeps the angle between the car and
     its path that it has now: the slip of the turn). A pedestrian's BEV box is at least
-    1.6 m across (Roach's doubled radius), so a margin of 0.1 m stops the ego about 0.4 m
-    from a pedestrian's body."""
+    1.6 m across (Roach's doubled radius, 0.45 m more than its body each side), so with
+    the margin of 0.1 m the zone stops the ego about half a metre from a body."""
 
     sweep_m: float = 2.0
     step_m: float = 0.25
     margin_m: float = 0.1
-    front_m: float = 1.0
 
     def __post_init__(self):
-        _check_finite(self, ("sweep_m", "step_m", "front_m"), at_least=0.0)
+        _check_finite(self, ("sweep_m", "step_m"), at_least=0.0)
         _check_finite(self, ("margin_m",), at_least=-0.5 * EGO_WIDTH_M)
         if not self.step_m > 0.0:
             raise ValueError(f"step_m={self.step_m!r} is invalid: expected metres > 0")
@@ -344,7 +343,8 @@ class BevGuard:
             if not isinstance(pedestrians_beside, PedestrianZone):
                 raise ValueError(f"pedestrians_beside={pedestrians_beside!r} is invalid: expected a PedestrianZone or None")
             self._pedestrians_now = kept.index(PEDESTRIANS_NOW)
-            reach = self.bumper_m + pedestrians_beside.front_m + pedestrians_beside.sweep_m + EGO_WIDTH_M + pedestrians_beside.margin_m
+            # (every box of the sweep lies within sweep_m + its half diagonal of the ego centre)
+            reach = self.bumper_m + pedestrians_beside.sweep_m + EGO_WIDTH_M + pedestrians_beside.margin_m
             self._pedestrian_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m, reach, reach)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
@@ -368,11 +368,9 @@ class BevGuard:
             hits = bev[channel, rows, cols] >= threshold
             if corridor.on_route and self._route is not None:
                 hits &= bev[self._route, rows, cols] > 0
-            hit_rows, hit_cols = np.nonzero(hits)
-            if hit_rows.size == 0:
+            x, y = self._pixels_m(hits, rows, cols)
+            if x.size == 0:
                 continue
-            x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
-            y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
             arc, off = path_coordinates(np.stack([x, y], axis=1), waypoints, self.bumper_m + ahead)
             inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + ahead)
             if inside.any():
@@ -384,14 +382,18 @@ class BevGuard:
             return "pedestrian_beside"
         return None
 
+    def _pixels_m(self, mask: np.ndarray, rows: slice, cols: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Ego-frame (x, y) in metres of the set pixels of ``mask``, the BEV window ``rows, cols``."""
+        hit_rows, hit_cols = np.nonzero(mask)
+        return ((self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter,
+                (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter)
+
     def _pedestrian_beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None) -> bool:
         """Whether a pedestrian pixel beside the ego lies in its box along the plan (``PedestrianZone``)."""
         zone, (rows, cols) = self.pedestrians_beside, self._pedestrian_window
-        hit_rows, hit_cols = np.nonzero(bev[self._pedestrians_now, rows, cols] > 0)
-        if hit_rows.size == 0:
+        x, y = self._pixels_m(bev[self._pedestrians_now, rows, cols] > 0, rows, cols)
+        if x.size == 0:
             return False
-        x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
-        y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
         half_length, half_width = self.bumper_m + zone.margin_m, 0.5 * EGO_WIDTH_M + zone.margin_m
         # only pixels the box does not cover already: a pedestrian waiting beside the ego is passed
         keep = ~((np.abs(x) <= half_length) & (np.abs(y) <= half_width))
@@ -414,9 +416,7 @@ class BevGuard:
 
         def beside(channel):
             occupied = bev[channel, rows, cols] > 0
-            hit_rows, hit_cols = np.nonzero(occupied if now is None else occupied & ~now)
-            x = (self._centre_row - (hit_rows + rows.start)) / self.pixels_per_meter
-            y = (self._centre_col - (hit_cols + cols.start)) / self.pixels_per_meter
+            x, y = self._pixels_m(occupied if now is None else occupied & ~now, rows, cols)
             keep = np.abs(y) > 0.5 * EGO_WIDTH_M
             return x[keep], y[keep]
 

@@ -152,26 +152,23 @@ def _nearby(world, n: int = NEARBY, radius_m: float = NEARBY_M) -> dict[str, lis
     """The ``n`` nearest vehicles and pedestrians within ``radius_m`` of the ego, in its frame."""
     x, y, yaw = (float(v) for v in world.ego[:3])
     out: dict[str, list[dict[str, Any]]] = {}
-    for kind, group in (("vehicles", world.traffic), ("pedestrians", world.pedestrians)):
+    for kind, group in (("vehicle", world.traffic), ("pedestrian", world.pedestrians)):
         pose = np.asarray(group.pose, dtype=float).reshape(-1, 3)
-        if not len(pose):
-            out[kind] = []
-            continue
-        local = world_to_ego(pose[:, :2], x, y, yaw)
-        dist = np.hypot(local[:, 0], local[:, 1])
-        speed = group.speed if kind == "vehicles" else group.current_speed()
-        near = []
-        for i in np.argsort(dist)[:n]:
-            if dist[i] > radius_m:
-                break
-            entry = {"id": int(group.id[i]), "x_m": round(float(local[i, 0]), 2), "y_m": round(float(local[i, 1]), 2),
-                     "heading_deg": round(math.degrees(wrap_angle(float(pose[i, 2]) - yaw)), 1), "speed": round(float(speed[i]), 3)}
-            if kind == "vehicles":
-                entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
-                entry["why"] = WHY_NAMES[int(group.why[i])]
-            near.append(entry)
-        out[kind] = near
+        dist = np.hypot(pose[:, 0] - x, pose[:, 1] - y)
+        out[kind + "s"] = [_describe(kind, group, int(i), x, y, yaw) for i in np.argsort(dist)[:n] if dist[i] <= radius_m]
     return out
+
+
+def _describe(kind: str, group, i: int, x: float, y: float, yaw: float) -> dict[str, Any]:
+    """Actor ``i`` of ``group`` (``world.traffic`` or ``world.pedestrians``) in the frame of an ego at (x, y, yaw)."""
+    ex, ey = world_to_ego(group.pose[i, :2], x, y, yaw)
+    speed = group.speed[i] if kind == "vehicle" else group.current_speed()[i]
+    entry = {"id": int(group.id[i]), "x_m": round(float(ex), 2), "y_m": round(float(ey), 2),
+             "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
+    if kind == "vehicle":  # a bicycle (1.8 x 0.7 m) is a few pixels of the cpu BEV
+        entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
+        entry["why"] = WHY_NAMES[int(group.why[i])]  # "obstacle": it stands for the ego
+    return entry
 
 
 def _actor(world, actor_id: int) -> dict[str, Any] | None:
@@ -180,13 +177,5 @@ def _actor(world, actor_id: int) -> dict[str, Any] | None:
     for kind, group in (("vehicle", world.traffic), ("pedestrian", world.pedestrians)):
         where = np.flatnonzero(group.id == actor_id)
         if where.size:
-            i = int(where[0])
-            ex, ey = world_to_ego(group.pose[i, :2], x, y, yaw)
-            speed = group.speed[i] if kind == "vehicle" else group.current_speed()[i]
-            entry = {"kind": kind, "id": actor_id, "x_m": round(float(ex), 2), "y_m": round(float(ey), 2),
-                     "heading_deg": round(math.degrees(wrap_angle(float(group.pose[i, 2]) - yaw)), 1), "speed": round(float(speed), 3)}
-            if kind == "vehicle":  # a bicycle (1.8 x 0.7 m) is a few pixels of the cpu BEV
-                entry["length_m"], entry["width_m"] = round(float(group.length[i]), 2), round(float(group.width[i]), 2)
-                entry["why"] = WHY_NAMES[int(group.why[i])]  # "obstacle": it stands for the ego
-            return entry
+            return {"kind": kind, **_describe(kind, group, int(where[0]), x, y, yaw)}
     return None
