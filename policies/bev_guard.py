@@ -130,7 +130,8 @@ class PedestrianZone:
 
 PEDESTRIAN_ZONE = PedestrianZone()
 """Default zone for pedestrians beside the ego (``pedestrian_beside``, a hold;
-``TeacherAgent(guard={..., "pedestrians_beside": {}})``; not watched unless asked for)."""
+``"pedestrians_beside"`` in ``TeacherAgent``'s guard; watched by the default guard since
+2026-12-19)."""
 
 
 def route_channel(bev_channels: str) -> int | None:
@@ -301,13 +302,13 @@ class BevGuard:
             not watched); vehicles only while creeping, vehicles_ahead only while not.
         beside: the ``SideZone`` to watch (None: not watched), at any speed.
         pedestrians_beside: the ``PedestrianZone`` to watch (None: not watched), asked after
-            every other check.
+            every other check. The defaults are those of ``TeacherAgent``'s default guard.
     """
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
                  vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR,
-                 beside: SideZone | None = None, pedestrians_beside: PedestrianZone | None = None):
+                 beside: SideZone | None = None, pedestrians_beside: PedestrianZone | None = PEDESTRIAN_ZONE):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]

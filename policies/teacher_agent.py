@@ -47,7 +47,7 @@ def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str
     if guard is None or guard is False:
         return None
     if guard is True:
-        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}}
+        guard = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}, "pedestrians_beside": {}}
     keys = ("pedestrians", "red_lights", "vehicles", "vehicles_ahead", "beside", "pedestrians_beside")
     if not isinstance(guard, Mapping) or set(guard) - set(keys):
         raise ValueError(f"guard={guard!r} is invalid: expected true, false, or a dict with keys {', '.join(map(repr, keys))}")
@@ -116,10 +116,13 @@ class TeacherAgent:
             and red-line corridors; None or False: no guard (as every teacher result
             recorded before, whose commands say ``"guard": false``); since 2026-12-17 it
             watches the vehicles-ahead corridor too (results recorded before with the
-            default guard say ``{"pedestrians": {}, "red_lights": {}}``). The zone beside the
+            default guard say ``{"pedestrians": {}, "red_lights": {}}``), and since 2026-12-19
+            the zone for pedestrians beside it (``"pedestrians_beside"``:
+            ``PedestrianZone`` fields; its stop is a hold; ``results/pedestrian_beside/``;
+            results recorded before with the default guard say ``{"pedestrians": {},
+            "red_lights": {}, "vehicles_ahead": {}}``). The zone for vehicles beside the
             ego (``"beside"``: ``SideZone`` fields) is watched only when asked for
-            (``results/lane_change/``), and so is the zone for pedestrians beside it
-            (``"pedestrians_beside"``: ``PedestrianZone`` fields; its stop is a hold).
+            (``results/lane_change/``).
         guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``,
             ``"vehicle_beside"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the

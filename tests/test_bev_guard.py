@@ -75,9 +75,11 @@ def test_a_pedestrian_just_ahead_in_the_lane_asks_for_a_stop(renderer):
         bev = renderer.render([snapshot(ego=ego, pedestrians=[(ego[0] + dx, ego[1] + dy, 0.0, 0.0)])], route_ahead())
         assert guard(bev, STRAIGHT) == expected, (dx, dy)
         assert guard(bev) == expected, (dx, dy)  # no plan: straight ahead
-    no_pedestrians = BevGuard("full", SIZE, PPM, pedestrians=None)
+    no_pedestrians = BevGuard("full", SIZE, PPM, pedestrians=None, pedestrians_beside=None)
     bev = renderer.render([snapshot(ego=ego, pedestrians=[(ego[0] + BUMPER + 1.5, ego[1], 0.0, 0.0)])], route_ahead())
     assert no_pedestrians(bev, STRAIGHT) is None
+    # (the zone for pedestrians beside the ego, watched by default, sweeps the box 2 m along the plan: it sees this one too)
+    assert BevGuard("full", SIZE, PPM, pedestrians=None)(bev, STRAIGHT) == "pedestrian_beside"
 
 
 def test_the_guard_reads_the_channels_of_any_preset():
@@ -290,7 +292,8 @@ def test_a_turn_that_would_sweep_the_side_into_a_pedestrian_asks_for_a_stop(rend
     assert guard(bev(-0.5, 1.2), turn(right=True)) is None  # far enough
     corner = bev(BUMPER + 0.5, 0.45)  # beside the path just ahead of the front corner
     assert guard(corner, STRAIGHT) == "pedestrian_beside" and guard(corner, turn(right=False)) == "pedestrian_beside"
-    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(waiting, turn(right=True)) is None  # not watched by default
+    assert BevGuard("full", SIZE, PPM)(waiting, turn(right=True)) == "pedestrian_beside"  # watched by default
+    assert BevGuard("full", SIZE, PPM, pedestrians_beside=None)(waiting, turn(right=True)) is None
     with pytest.raises(ValueError, match="step_m"):
         PedestrianZone(step_m=0.0)
     with pytest.raises(ValueError, match="pedestrians_beside"):

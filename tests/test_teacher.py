@@ -386,7 +386,7 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
 def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path):
     from cat_gym.presets import bev_ego_offset_px
     from cat_gym.world.kinematics import EGO_LENGTH_M
-    from policies.bev_guard import corridor_slices
+    from policies.bev_guard import PEDESTRIAN_ZONE, corridor_slices
 
     go_path = _straight_ahead_checkpoint(tmp_path / "go.pt")
     rows, cols = corridor_slices(96, 2.5, bev_ego_offset_px(96), 0.5 * EGO_LENGTH_M + 0.5, 0.5 * EGO_LENGTH_M + 1.5, 0.4)
@@ -460,13 +460,14 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     assert min(accel[:45]) > 0.0 and max(accel[55:]) == -1.0 and "beside_released_m" not in releasing.info
     releasing.reset(None)
     assert releasing.act(None, standing_flank)[1] == -1.0
-    # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched when asked for) is a hold
+    # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched by default) is a hold
     corner = dict(standing, bev=obs["bev"].copy())
     corner_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), 2.6, 3.2, 1.0)
     corner["bev"][10, corner_rows, 50:52] = 255  # pedestrians_t0, the columns 1.0 and 1.4 m to the ego's right
     with_pedestrians = TeacherAgent(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
     assert max(with_pedestrians.act(None, corner)[1] for _ in range(250)) == -1.0 and with_pedestrians.info["guard"] == "pedestrian_beside"
-    assert TeacherAgent(checkpoint=go_path).guard.pedestrians_beside is None  # not watched by default
+    assert TeacherAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
+    assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
     with pytest.raises(ValueError, match="beside_release_m"):
         TeacherAgent(checkpoint=go_path, beside_release_m=0.0)
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
