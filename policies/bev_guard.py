@@ -12,7 +12,9 @@ hit into the controller's ``hold``: a full stop that not even the creep rule ove
 until the pixels leave the corridor (the pedestrian walks on or turns back, the light
 changes). A hold restarts the creep rule's 20 s wait. (A variant that kept the time
 stood, creeping as soon as the way cleared, was tried on one route where pedestrians
-crossed in front again and again, and did worse there; it was not kept.)
+crossed in front again and again, and did worse there; it was not kept for pedestrians
+ahead. The agent's ``guard_pauses`` make it so for red lines since 2026-12-17 and for
+pedestrians beside the ego since 2026-12-19.)
 
 Corridor: the BEV pixels whose centres lie within ``half_width_m`` of the planned path
 (the ego centre, then the plan's waypoints, extended straight), at path arcs from
@@ -129,9 +131,9 @@ class PedestrianZone:
 
 
 PEDESTRIAN_ZONE = PedestrianZone()
-"""Default zone for pedestrians beside the ego (``pedestrian_beside``, a hold;
+"""Default zone for pedestrians beside the ego (``pedestrian_beside``;
 ``"pedestrians_beside"`` in ``TeacherAgent``'s guard; watched by the default guard since
-2026-12-19)."""
+2026-12-19, whose stop for it is a pause)."""
 
 
 def route_channel(bev_channels: str) -> int | None:

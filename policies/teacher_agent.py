@@ -118,19 +118,23 @@ class TeacherAgent:
             watches the vehicles-ahead corridor too (results recorded before with the
             default guard say ``{"pedestrians": {}, "red_lights": {}}``), and since 2026-12-19
             the zone for pedestrians beside it (``"pedestrians_beside"``:
-            ``PedestrianZone`` fields; its stop is a hold; ``results/pedestrian_beside/``;
+            ``PedestrianZone`` fields; its stop is a pause by default, see ``guard_pauses``;
+            ``results/pedestrian_beside/``;
             results recorded before with the default guard say ``{"pedestrians": {},
             "red_lights": {}, "vehicles_ahead": {}}``). The zone for vehicles beside the
             ego (``"beside"``: ``SideZone`` fields) is watched only when asked for
             (``results/lane_change/``).
         guard_pauses: the guard's reasons (``"pedestrian"``, ``"red_light"``, ``"vehicle"``,
-            ``"vehicle_beside"``)
+            ``"vehicle_ahead"``, ``"vehicle_beside"``, ``"pedestrian_beside"``)
             that make the controller ``pause`` instead of ``hold``: the same stop, but the
-            time stood keeps counting towards the creep rule. The default (since
-            2026-12-17) pauses at red stop lines: green lasts 10 s, less than the creep
-            rule's 20 s wait, so a wait restarted on every red never let the car creep
-            out of a deadlock at a signalised junction. ``[]``: every stop is a hold (as
-            in every guarded teacher result recorded before, whose commands say so).
+            time stood keeps counting towards the creep rule. Since 2026-12-17 the default
+            pauses at red stop lines: green lasts 10 s, less than the creep rule's 20 s
+            wait, so a wait restarted on every red never let the car creep out of a
+            deadlock at a signalised junction. Since 2026-12-19 it pauses for pedestrians
+            beside the ego too: one that walks to and fro by the flank restarted a hold's
+            wait each time it came back (``results/pedestrian_beside/``; results recorded
+            before with the zone say ``["red_light"]``). ``[]``: every stop is a hold (as
+            in every guarded teacher result recorded before 2026-12-17, whose commands say so).
             ``"vehicle_ahead"`` and ``"vehicle_beside"`` are plain brakes unless named here.
         beside_give_up_s: with ``"vehicle_beside"`` in ``guard_pauses``, the seconds it may
             pause the car (counted since the car last moved at 0.5 m/s or more) before it
@@ -164,7 +168,7 @@ class TeacherAgent:
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  brake_threshold: float | None = 0.5, creep_over_brake: bool = True,
                  guard: bool | Mapping[str, Any] | None = True, route_keeper: bool | Mapping[str, Any] | None = True,
-                 guard_pauses: Sequence[str] = ("red_light",), beside_give_up_s: float | None = None,
+                 guard_pauses: Sequence[str] = ("red_light", "pedestrian_beside"), beside_give_up_s: float | None = None,
                  beside_release_m: float | None = None):
         from cat_gym.training.common import set_threads
 

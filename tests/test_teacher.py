@@ -460,13 +460,18 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     assert min(accel[:45]) > 0.0 and max(accel[55:]) == -1.0 and "beside_released_m" not in releasing.info
     releasing.reset(None)
     assert releasing.act(None, standing_flank)[1] == -1.0
-    # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched by default) is a hold
+    # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched by default) is a stop
     corner = dict(standing, bev=obs["bev"].copy())
     corner_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), 2.6, 3.2, 1.0)
     corner["bev"][10, corner_rows, 50:52] = 255  # pedestrians_t0, the columns 1.0 and 1.4 m to the ego's right
     with_pedestrians = TeacherAgent(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
     assert max(with_pedestrians.act(None, corner)[1] for _ in range(250)) == -1.0 and with_pedestrians.info["guard"] == "pedestrian_beside"
     assert TeacherAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
+    # by default (since 2026-12-19) a pause: once the pedestrian has gone, the 25 s stood have counted towards the creep
+    for kwargs, creeps_at_once in (({"guard_pauses": ["red_light"]}, False), ({}, True)):
+        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard={"pedestrians_beside": {}}, **kwargs)
+        assert max(agent.act(None, corner)[1] for _ in range(250)) == -1.0 and agent.info["guard"] == "pedestrian_beside"
+        assert (agent.act(None, dict(corner, bev=obs["bev"]))[1] > 0.0) == creeps_at_once
     assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
     with pytest.raises(ValueError, match="beside_release_m"):
         TeacherAgent(checkpoint=go_path, beside_release_m=0.0)
