@@ -389,6 +389,7 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     from policies.bev_guard import PEDESTRIAN_ZONE, corridor_slices
 
     go_path = _straight_ahead_checkpoint(tmp_path / "go.pt")
+    stop_path = _straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True)  # the classifier always says stop
     rows, cols = corridor_slices(96, 2.5, bev_ego_offset_px(96), 0.5 * EGO_LENGTH_M + 0.5, 0.5 * EGO_LENGTH_M + 1.5, 0.4)
     obs = {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.array([20.0, 0.0], np.float32), "command": 3, "speed": np.array([2.0], np.float32)}
     pedestrian, red, green = (dict(obs, bev=obs["bev"].copy()) for _ in range(3))
@@ -414,7 +415,7 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     standing = dict(red, speed=np.array([0.0], np.float32))
     cleared = dict(standing, bev=obs["bev"])
     for pauses, creeps_at_once in (((), False), (["red_light"], True)):  # (the default pauses at red lines)
-        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=True, guard_pauses=pauses)
+        agent = TeacherAgent(checkpoint=stop_path, guard=True, guard_pauses=pauses)
         assert max(agent.act(None, standing)[1] for _ in range(250)) == -1.0
         assert (agent.act(None, cleared)[1] > 0.0) == creeps_at_once
     with pytest.raises(ValueError, match="guard_pauses"):
@@ -423,7 +424,7 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     vehicle = dict(standing, bev=obs["bev"].copy())
     vehicle["bev"][6, rows, cols] = 255
     for guard, creeps in ((True, True), (False, True), ({"vehicles": {}}, False)):
-        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard=guard)
+        agent = TeacherAgent(checkpoint=stop_path, guard=guard)
         assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
     assert TeacherAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
     # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, watched by default)
@@ -469,7 +470,7 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     assert TeacherAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
     # by default (since 2026-12-19) a pause: once the pedestrian has gone, the 25 s stood have counted towards the creep
     for kwargs, creeps_at_once in (({"guard_pauses": ["red_light"]}, False), ({}, True)):
-        agent = TeacherAgent(checkpoint=_straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True), guard={"pedestrians_beside": {}}, **kwargs)
+        agent = TeacherAgent(checkpoint=stop_path, guard={"pedestrians_beside": {}}, **kwargs)
         assert max(agent.act(None, corner)[1] for _ in range(250)) == -1.0 and agent.info["guard"] == "pedestrian_beside"
         assert (agent.act(None, dict(corner, bev=obs["bev"]))[1] > 0.0) == creeps_at_once
     assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
