@@ -18,6 +18,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.train is not None:
+        from cat_gym.training.bench import TrainBenchConfig, run_train_bench
+
+        run_train_bench(TrainBenchConfig(kind=args.train, data=args.data, preset=args.preset, batches=args.batches, batch_size=args.batch_size,
+                                         threads=args.threads, workers=args.workers, precision=args.precision, out=args.out))
+        return 0
     from cat_gym.bench import BenchConfig, run_bench
 
     run_bench(BenchConfig(steps=args.steps, actor_counts=tuple(args.actors), town=args.town, out=args.out))
@@ -54,18 +60,29 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
-"""Models of ``cat-gym train`` (DESIGN section 9); only ``teacher`` is implemented yet."""
+"""Models of ``cat-gym train`` (DESIGN section 9)."""
+TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher")}
+"""The implemented kinds: module, config dataclass, train function."""
+
+
+def _trainer(kind: str):
+    import importlib
+
+    module, config, train = TRAINERS[kind]
+    module = importlib.import_module(module)
+    return getattr(module, config), getattr(module, train)
 
 
 def _train(args: argparse.Namespace) -> int:
-    if args.kind != "teacher":
-        raise ValueError(f"cat-gym train {args.kind} is not implemented yet; implemented: teacher")
-    from cat_gym.training.teacher import train_teacher
+    if args.kind not in TRAINERS:
+        raise ValueError(f"cat-gym train {args.kind} is not implemented yet; implemented: {', '.join(TRAINERS)}")
+    from cat_gym.training.config import config_from_args
 
-    summary = train_teacher(train_config(args))
+    config_cls, train = _trainer(args.kind)
+    summary = train(config_from_args(config_cls, args))
     print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
                       "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
-    print(f"best checkpoint: {args.out}/best.pt")
+    print(f"best checkpoint: {summary['out']}/best.pt")
     return 0
 
 
@@ -106,11 +123,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--preset", default="paper", choices=("paper", "cpu"), help="camera size of the filmed drive")
     demo.set_defaults(func=_demo)
 
-    bench = sub.add_parser("bench", help="simulator throughput against highway-env")
+    bench = sub.add_parser("bench", help="simulator throughput against highway-env, or (--train KIND) a trainer's learning throughput")
     bench.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
     bench.add_argument("--actors", type=int, nargs="+", default=[50, 100, 200, 400], help="actor counts for the scaling table")
     bench.add_argument("--town", default="Town05")
     bench.add_argument("--out", default=None, help="write the results as JSON to this file")
+    bench.add_argument("--train", default=None, choices=TRAIN_KINDS, help="measure this trainer's samples/s instead (end to end and model alone)")
+    bench.add_argument("--data", default=None, help="--train: scene logs to read (default: a few train routes collected into runs/bench_data)")
+    bench.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="--train: size preset")
+    bench.add_argument("--batches", type=int, default=30, help="--train: timed batches per measurement")
+    bench.add_argument("--batch-size", type=int, default=None, help="--train: default the preset's")
+    bench.add_argument("--threads", type=int, default=None, help="--train: torch threads (default the preset's)")
+    bench.add_argument("--workers", type=int, default=None, help="--train: DataLoader workers (default the preset's)")
+    bench.add_argument("--precision", default=None, choices=("fp32", "bf16"), help="--train: default the preset's")
     bench.set_defaults(func=_bench)
     ev = sub.add_parser("evaluate", help="run an agent over a route suite (closed loop, resumable)")
     ev.add_argument("--agent", default="expert", help="agent name (expert, route_follower, ...) or module:factory")
@@ -131,36 +156,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--stride", type=int, default=1, help="open loop: every stride-th tick of each log")
     ev.add_argument("--batch-size", type=int, default=64, help="open loop: samples per forward pass")
     ev.set_defaults(func=_evaluate)
-    tr = sub.add_parser("train", help="train a model (teacher; resumable: rerun the same command)")
-    tr.add_argument("kind", choices=TRAIN_KINDS, help="the model to train")
-    tr.add_argument("--data", default="data/train", help="folder of scene logs (cat-gym collect)")
-    tr.add_argument("--out", default="runs/teacher", help="run folder: best.pt, last.pt, tensorboard/, history.json")
-    tr.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="model sizes and schedule")
-    tr.add_argument("--bev-channels", default="full", choices=("basic", "history", "forecast", "full"), help="BEV channel set (CaT Table 1 rows)")
-    tr.add_argument("--val-data", default=None, help="validation logs (default: hold out --val-fraction of the routes of --data)")
-    tr.add_argument("--val-fraction", type=float, default=0.1)
-    tr.add_argument("--epochs", type=int, default=None, help="default: the preset's (paper 80, cpu 15)")
-    tr.add_argument("--batch-size", type=int, default=None, help="default: the preset's (paper 512, cpu 64)")
-    tr.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 3e-4)")
-    tr.add_argument("--lr-step-epochs", type=int, default=None, help="multiply the learning rate by --lr-gamma every N epochs (paper 30, cpu 6)")
-    tr.add_argument("--lr-gamma", type=float, default=None, help="that factor (default 0.5)")
-    tr.add_argument("--samples-per-epoch", type=int, default=None, help="random samples per epoch (cpu 16000; 0: all, the paper's)")
-    tr.add_argument("--val-samples", type=int, default=None, help="validation samples (cpu 2000; 0: all)")
-    tr.add_argument("--sample-chunk", type=int, default=None, help="consecutive ticks per random block of samples (cpu 8, paper 1)")
-    tr.add_argument("--keep-stationary", type=float, default=None, help="share of the standing-and-staying ticks kept for training (default 0.3)")
-    tr.add_argument("--turn-lateral-m", type=float, default=None, help="a tick is a turn when its path 2.5 s on lies more than this sideways (default 2.0)")
-    tr.add_argument("--turn-repeat", type=int, default=None, help="turning ticks (--turn-lateral-m) are seen this many times as often (default 3; 1: off)")
-    tr.add_argument("--pose-fraction", type=float, default=None, help="share of moving samples seen from a displaced pose (default 0.5; 0: off)")
-    tr.add_argument("--pose-lateral-m", type=float, default=None, help="largest sideways displacement of those poses, metres (default 2.5)")
-    tr.add_argument("--pose-yaw-deg", type=float, default=None, help="largest heading displacement of those poses, degrees (default 15)")
-    tr.add_argument("--pose-lead-back", type=int, default=None, help="the labels of those poses are back on the logged path at this waypoint (default 4; 10: the last)")
-    tr.add_argument("--speed-dropout", type=float, default=None, help="share of training samples whose speed input reads 0 (default 0.5)")
-    tr.add_argument("--workers", type=int, default=None, help="BEV rendering workers (paper 4, cpu 1)")
-    tr.add_argument("--threads", type=int, default=None, help="torch threads of the trainer (cpu 1; 0: torch's default)")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--fresh", action="store_true", help="start over instead of resuming the run in --out")
-    tr.add_argument("--model", default=None, help='JSON overrides of the model preset, e.g. \'{"base_width": 8}\'')
-    tr.set_defaults(func=_train)
+    tr = sub.add_parser("train", help="train a model (resumable: rerun the same command)")
+    train_kinds = tr.add_subparsers(dest="kind", required=True, metavar="KIND")
+    for kind in TRAIN_KINDS:
+        if kind not in TRAINERS:
+            missing = train_kinds.add_parser(kind, help="not implemented yet")
+            missing.set_defaults(func=_train)
+            continue
+        from cat_gym.training.config import add_config_flags
+
+        config_cls, _ = _trainer(kind)
+        kind_parser = train_kinds.add_parser(kind, help=(config_cls.__doc__ or "").strip().splitlines()[0])
+        add_config_flags(kind_parser, config_cls)
+        kind_parser.set_defaults(func=_train)
     co = sub.add_parser("collect", help="drive the expert over a suite and write scene logs (resumable)")
     co.add_argument("--suite", default="train")
     co.add_argument("--out", default="data/train", help="folder of the scene logs (one .h5 per route)")
@@ -172,30 +180,6 @@ def build_parser() -> argparse.ArgumentParser:
     co.set_defaults(func=_collect)
     add_table_parser(sub)
     return parser
-
-
-def train_setting_flags() -> dict[str, str]:
-    """``TeacherTrainConfig`` setting -> its ``cat-gym train`` flag, read from the parser itself,
-    so that the recorded training command (``training.teacher.train_command``) knows every flag."""
-    from dataclasses import fields
-
-    from cat_gym.training.teacher import TeacherTrainConfig
-
-    names = {f.name for f in fields(TeacherTrainConfig)}
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return {a.dest: a.option_strings[-1] for a in sub.choices["train"]._actions if a.option_strings and a.dest in names}
-
-
-def train_config(args: argparse.Namespace):
-    """The ``TeacherTrainConfig`` of parsed ``cat-gym train`` arguments: each flag given sets
-    its setting, the others keep the config's defaults; ``--model`` the model overrides."""
-    from cat_gym.training.teacher import TeacherTrainConfig
-
-    overrides = json.loads(args.model) if args.model else None
-    if overrides is not None and not isinstance(overrides, dict):
-        raise ValueError(f"--model must be a JSON object of teacher settings, got {args.model!r}")
-    settings = {key: getattr(args, key) for key in train_setting_flags() if getattr(args, key) is not None}
-    return TeacherTrainConfig(**settings, model_overrides=overrides)
 
 
 def _cpus() -> int:

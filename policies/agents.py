@@ -34,21 +34,35 @@ AGENTS: dict[str, str] = {
     "corner_cutter": "policies.route_follower:corner_cutter",
     "lane_keeper": "policies.route_follower:LaneKeeper",
     "teacher": "policies.teacher_agent:TeacherAgent",
+    "teacher_rules": "policies.teacher_agent:TeacherRulesAgent",
 }
 """Agents by name; ``expert_plan`` the expert's decisions turned into route waypoints and
 driven through the shared ``WaypointController`` (what a waypoint agent with the expert's
 plans scores); ``route_follower`` is the naive constant-speed lane follower,
 ``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``lane_keeper`` one
 that follows its lane instead of the route (and so deviates from it), ``teacher``
-the trained privileged teacher (``checkpoint``: its ``best.pt``; default the shipped one)."""
+the trained privileged teacher's model alone (``checkpoint``: its ``best.pt``; default the
+shipped one), ``teacher_rules`` the same model inside rules that read its BEV (a separate row)."""
 
 
 def load_agent(name: str, **kwargs) -> Agent:
-    """An agent by name (ValueError lists the names); ``kwargs`` go to its factory."""
-    if name not in AGENTS:
-        raise ValueError(f"unknown agent {name!r}; valid agents: {', '.join(sorted(AGENTS))}")
-    module, factory = AGENTS[name].split(":")
+    """An agent by name of ``AGENTS`` or as ``"module:factory"`` (ValueError lists the names);
+    ``kwargs`` go to its factory."""
+    if name in AGENTS:
+        module, factory = AGENTS[name].split(":")
+    elif ":" in name:
+        module, factory = name.split(":", 1)
+    else:
+        raise ValueError(f"unknown agent {name!r}; valid agents: {', '.join(sorted(AGENTS))} (or module:factory)")
     agent = getattr(importlib.import_module(module), factory)(**kwargs)
     if getattr(agent, "observation", None) not in OBSERVATIONS:
         raise ValueError(f"agent {name!r} declares observation {getattr(agent, 'observation', None)!r}; expected one of {OBSERVATIONS}")
     return agent
+
+
+def make_agent(name: str, checkpoint: str | None = None, kwargs: dict | None = None) -> Agent:
+    """``load_agent(name, **kwargs)``, with ``checkpoint`` added to the keyword arguments when given."""
+    kw = dict(kwargs or {})
+    if checkpoint is not None:
+        kw["checkpoint"] = checkpoint
+    return load_agent(name, **kw)

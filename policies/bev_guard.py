@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, FORECAST_TIMES_S, LIGHT_VALUES
+from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, LIGHT_VALUES
 from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
 from cat_gym.world.state import LIGHT_RED
 
@@ -40,10 +40,9 @@ PEDESTRIANS_NOW = BEV_CHANNEL_NAMES.index("pedestrians_t0")
 LIGHTS_NOW = BEV_CHANNEL_NAMES.index("lights_t0")
 ROUTE = BEV_CHANNEL_NAMES.index("route")
 RED_VALUE = LIGHT_VALUES[LIGHT_RED]
-FORECASTS = tuple((time_s, BEV_CHANNEL_NAMES.index(f"forecast_t+{time_s:.1f}")) for time_s in FORECAST_TIMES_S)
-GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead", "vehicle_beside", "pedestrian_beside")
+GUARD_REASONS = ("pedestrian", "red_light", "vehicle", "vehicle_ahead", "pedestrian_beside")
 """What ``BevGuard`` may answer (None: no stop)."""
-GUARD_BRAKES = ("vehicle_ahead", "vehicle_beside")
+GUARD_BRAKES = ("vehicle_ahead",)
 """The reasons whose stop is a plain brake (the agent's own wish to stop), not a hold."""
 
 
@@ -56,48 +55,6 @@ def _check_finite(fields: object, names: tuple[str, ...], at_least: float | None
             raise ValueError(f"{name}={value!r} is invalid: expected a finite number of metres")
         if at_least is not None and value < at_least:
             raise ValueError(f"{name}={value!r} is invalid: expected a finite number >= {at_least:g}")
-
-
-@dataclass(frozen=True)
-class SideZone:
-    """Vehicles beside the ego that its plan would steer it into (a lane change into a car
-    alongside, or into one coming up from behind), in metres and seconds.
-
-    Only vehicle pixels beside the ego count: ego-frame ``|y|`` beyond half its width
-    (what lies straight ahead is the corridors' business), and two checks read them:
-
-    * standing cars: the ``vehicles_t0`` pixels from ``rear_m`` behind the rear bumper
-      to ``front_m`` beyond the front one, inside the ego's box where it stands or the
-      front half of its box (the part that swings out into the lane it turns into) at
-      the poses of the plan (``path_poses``) every 0.5 m for ``sweep_m``;
-    * moving cars: the pixels of each forecast channel of at most ``forecast_s`` (where
-      the BEV has them) inside the ego's box at the pose the plan reaches by then at the
-      ego's speed, or at ``min_speed_mps`` if slower (it pulls away).
-
-    Every box is ``margin_m`` wider each side than the ego (0.4 m: at the cpu BEV's 0.4 m
-    pixels the nearest pixel centres beside a centred ego lie 1.0 and 1.4 m from its
-    centre line, 0.05 inside and 0.35 m outside its flank)."""
-
-    sweep_m: float = 4.0
-    margin_m: float = 0.4
-    rear_m: float = 0.5
-    front_m: float = 1.0
-    forecast_s: float = 1.5
-    min_speed_mps: float = 2.0
-
-    def __post_init__(self):
-        _check_finite(self, ("sweep_m", "margin_m", "rear_m", "front_m", "forecast_s", "min_speed_mps"), at_least=0.0)
-
-
-SIDE_ZONE = SideZone()
-"""Default zone beside the ego (``vehicle_beside``; ``BevGuard(beside=SIDE_ZONE)``,
-``TeacherAgent(guard={..., "beside": {}})``; not watched unless asked for). Why: on
-longest6 (3 repetitions, ``results/standing_ego/teacher_longest6_3reps_trace.jsonl``)
-43 of the teacher's 86 vehicle collisions were lane changes of its route into a car
-alongside in the next lane: 16 while moving, the other car faster in all (4-15 m/s),
-and 27 after a standstill half in the next lane, rolling into the car beside it after a
-red light or by the creep rule. Every other corridor starts at the front bumper, so a
-car alongside was never in one. What it did: ``results/lane_change/README.md``."""
 
 
 @dataclass(frozen=True)
@@ -132,7 +89,7 @@ class PedestrianZone:
 
 PEDESTRIAN_ZONE = PedestrianZone()
 """Default zone for pedestrians beside the ego (``pedestrian_beside``;
-``"pedestrians_beside"`` in ``TeacherAgent``'s guard; watched by the default guard since
+``"pedestrians_beside"`` in ``TeacherRulesAgent``'s guard; watched by the default guard since
 2026-12-19, whose stop for it is a pause)."""
 
 
@@ -288,8 +245,7 @@ def path_coordinates(points: np.ndarray, waypoints: np.ndarray | None, reach_m: 
 class BevGuard:
     """Which stop, if any, the BEV asks for: ``"pedestrian"``, ``"red_light"``, ``"vehicle"``
     (only asked while creeping), ``"vehicle_ahead"`` (only asked while not creeping),
-    ``"vehicle_beside"`` (``SideZone``), ``"pedestrian_beside"`` (``PedestrianZone``, asked
-    last) or None.
+    ``"pedestrian_beside"`` (``PedestrianZone``, asked last) or None.
 
     A corridor follows the agent's planned path (the ego centre, then its waypoints):
     the pixels whose nearest path point lies ``back_m`` before to ``ahead_m`` beyond the
@@ -302,15 +258,14 @@ class BevGuard:
             ``env_settings``).
         pedestrians, red_lights, vehicles, vehicles_ahead: the corridors to watch (None:
             not watched); vehicles only while creeping, vehicles_ahead only while not.
-        beside: the ``SideZone`` to watch (None: not watched), at any speed.
         pedestrians_beside: the ``PedestrianZone`` to watch (None: not watched), asked after
-            every other check. The defaults are those of ``TeacherAgent``'s default guard.
+            every other check. The defaults are those of ``TeacherRulesAgent``'s default guard.
     """
 
     def __init__(self, bev_channels: str, bev_size: int, pixels_per_meter: float,
                  pedestrians: Corridor | None = PEDESTRIAN_CORRIDOR, red_lights: Corridor | None = RED_LINE_CORRIDOR,
                  vehicles: Corridor | None = None, vehicles_ahead: Corridor | None = VEHICLE_AHEAD_CORRIDOR,
-                 beside: SideZone | None = None, pedestrians_beside: PedestrianZone | None = PEDESTRIAN_ZONE):
+                 pedestrians_beside: PedestrianZone | None = PEDESTRIAN_ZONE):
         if bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels must be one of {sorted(BEV_CHANNEL_PRESETS)}, got {bev_channels!r}")
         kept = BEV_CHANNEL_PRESETS[bev_channels]
@@ -331,16 +286,6 @@ class BevGuard:
             self._checks.append((reason, kept.index(channel), threshold, corridor, creeping, window))
         self._centre_row, self._centre_col = ego_pixel(self.size_px, offset)
         self._route = route_channel(bev_channels)
-        self.beside = beside
-        if beside is not None:
-            if not isinstance(beside, SideZone):
-                raise ValueError(f"beside={beside!r} is invalid: expected a SideZone or None")
-            self._beside_now = kept.index(VEHICLES_NOW)
-            self._beside_forecasts = [(t, kept.index(c)) for t, c in FORECASTS if t <= beside.forecast_s + 1e-9 and c in kept]
-            reach = (max(beside.sweep_m, MAX_GUARD_SPEED_MPS * beside.forecast_s, beside.front_m) + EGO_LENGTH_M + EGO_WIDTH_M
-                     + beside.margin_m)
-            self._beside_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m - beside.rear_m,
-                                                  reach, reach)
         self.pedestrians_beside = pedestrians_beside
         if pedestrians_beside is not None:
             if not isinstance(pedestrians_beside, PedestrianZone):
@@ -351,14 +296,12 @@ class BevGuard:
             self._pedestrian_window = corridor_slices(self.size_px, self.pixels_per_meter, offset, -self.bumper_m, reach, reach)
 
     def __call__(self, bev: np.ndarray, waypoints: np.ndarray | None = None, creeping: bool = False,
-                 speed_mps: float = 0.0, beside_standing: bool = True) -> str | None:
+                 speed_mps: float = 0.0) -> str | None:
         """The first watched corridor with a hit in ``bev`` (C, H, W) uint8 along the plan
         ``waypoints`` (K, 2) ego-frame (None: straight ahead), or None. ``creeping``: the
         controller creeps (or will this tick), so the vehicle corridor is watched too, and
         the vehicles-ahead corridor is not. ``speed_mps``: the ego's speed (the
-        vehicles-ahead corridor's length and minimum speed). ``beside_standing=False``: the
-        zone beside the ego counts only moving vehicles (the forecast pixels that
-        ``vehicles_t0`` does not also cover; a standing car's forecasts lie where it stands)."""
+        vehicles-ahead corridor's length and minimum speed)."""
         bev = np.asarray(bev)
         if bev.ndim != 3 or bev.shape[1:] != (self.size_px, self.size_px):
             raise ValueError(f"bev must be (C, {self.size_px}, {self.size_px}), got shape {bev.shape}")
@@ -378,9 +321,6 @@ class BevGuard:
             inside = (off <= corridor.half_width_m) & (arc >= self.bumper_m - corridor.back_m) & (arc <= self.bumper_m + ahead)
             if inside.any():
                 return reason
-        if self.beside is not None and self._beside_hit(bev, waypoints, min(max(float(speed_mps), 0.0), MAX_GUARD_SPEED_MPS),
-                                                        bool(beside_standing)):
-            return "vehicle_beside"
         if self.pedestrians_beside is not None and self._pedestrian_beside_hit(bev, waypoints):
             return "pedestrian_beside"
         return None
@@ -409,44 +349,3 @@ class BevGuard:
         dx, dy = x[None] - poses[:, 0, None], y[None] - poses[:, 1, None]
         along, across = cos * dx + sin * dy, -sin * dx + cos * dy
         return bool(((np.abs(along) <= half_length) & (np.abs(across) <= half_width)).any())
-
-    def _beside_hit(self, bev: np.ndarray, waypoints: np.ndarray | None, speed_mps: float, standing: bool = True) -> bool:
-        """Whether a vehicle pixel beside the ego lies in one of the ``SideZone``'s boxes
-        (``standing=False``: only the pixels of moving vehicles)."""
-        zone, (rows, cols) = self.beside, self._beside_window
-        half_width = 0.5 * EGO_WIDTH_M + zone.margin_m
-        now = None if standing else bev[self._beside_now, rows, cols] > 0
-
-        def beside(channel):
-            occupied = bev[channel, rows, cols] > 0
-            x, y = self._pixels_m(occupied if now is None else occupied & ~now, rows, cols)
-            keep = np.abs(y) > 0.5 * EGO_WIDTH_M
-            return x[keep], y[keep]
-
-        def in_boxes(x, y, poses, back_m):
-            cos, sin = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-            dx, dy = x[None] - poses[:, 0, None], y[None] - poses[:, 1, None]
-            along, across = cos * dx + sin * dy, -sin * dx + cos * dy
-            return bool(((along >= -back_m) & (along <= self.bumper_m) & (np.abs(across) <= half_width)).any())
-
-        # the plan's poses, found once: every 0.5 m of the sweep, then one per forecast time
-        sweep_arcs = np.arange(0.5, zone.sweep_m + 1e-9, 0.5)
-        speed = max(speed_mps, zone.min_speed_mps)
-        arcs = np.concatenate([sweep_arcs, [speed * time_s for time_s, _ in self._beside_forecasts]])
-        poses = None
-        x, y = beside(self._beside_now) if standing else (np.empty(0), np.empty(0))
-        near = (x >= -self.bumper_m - zone.rear_m) & (x <= self.bumper_m + zone.front_m)
-        x, y = x[near], y[near]
-        if x.size:
-            if ((np.abs(x) <= self.bumper_m) & (np.abs(y) <= half_width)).any():  # touching the box where it stands
-                return True
-            poses = path_poses(waypoints, arcs)
-            if in_boxes(x, y, poses[:len(sweep_arcs)], 0.0):
-                return True
-        for j, (_, channel) in enumerate(self._beside_forecasts):
-            x, y = beside(channel)
-            if x.size:
-                poses = path_poses(waypoints, arcs) if poses is None else poses
-                if in_boxes(x, y, poses[len(sweep_arcs) + j:len(sweep_arcs) + j + 1], self.bumper_m):
-                    return True
-        return False

@@ -58,7 +58,7 @@ from torch import nn
 
 from cat_gym.presets import PRESETS
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
-from policies.resnet import ResNet
+from policies.resnet import RESNET_BLOCKS, STEMS, ResNet
 
 NUM_COMMANDS = 6
 """0 LEFT, 1 RIGHT, 2 STRAIGHT, 3 LANEFOLLOW, 4 CHANGELANELEFT, 5 CHANGELANERIGHT."""
@@ -69,10 +69,10 @@ SPEED_SCALE_MPS = 10.0
 """The speed input is divided by this."""
 
 TEACHER_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {"base_width": 64, "stem_pool": True, "hidden_dim": 512, "speed_dim": 128, "goal_dim": 64, "command_dim": 32,
-              "cast_hidden": 64, "refine_iterations": 5, "brake_head": True},
-    "cpu": {"base_width": 16, "stem_pool": True, "hidden_dim": 128, "speed_dim": 32, "goal_dim": 32, "command_dim": 16,
-            "cast_hidden": 64, "refine_iterations": 3, "brake_head": True},
+    "paper": {"base_width": 64, "stem": "conv7", "stem_pool": True, "depth": "resnet18", "hidden_dim": 512, "speed_dim": 128, "goal_dim": 64,
+              "command_dim": 32, "cast_hidden": 64, "refine_iterations": 5, "brake_head": True},
+    "cpu": {"base_width": 16, "stem": "patch4", "stem_pool": True, "depth": "resnet10", "hidden_dim": 64, "speed_dim": 32, "goal_dim": 32,
+            "command_dim": 16, "cast_hidden": 64, "refine_iterations": 2, "brake_head": True},
 }
 """Model widths per size preset (the observation sizes are ``cat_gym.presets.PRESETS``).
 ``paper`` is CaT's ResNet-18 (64 base channels, a 512-d stage 4) with CaT's 64-unit
@@ -99,7 +99,12 @@ class TeacherConfig:
     base_width: int = 16
     """Channels of the ResNet's first stage (stage k has base_width * 2**(k-1))."""
     stem_pool: bool = True
-    """Max pool after the ResNet stem (ResNet's own layout)."""
+    """Max pool after a ``conv7`` stem (ResNet's own layout)."""
+    stem: str = "patch4"
+    """The ResNet's stem (``policies.resnet.STEMS``): ``conv7`` (He et al.'s 7x7 stride-2
+    convolution and max pool) or ``patch4`` (a 4x4 stride-4 convolution: the same grid)."""
+    depth: str = "resnet10"
+    """The ResNet's blocks per stage (``policies.resnet.RESNET_BLOCKS``): ``resnet18`` (CaT's) or ``resnet10``."""
     hidden_dim: int = 128
     """Fused feature: the refinement GRUs' hidden size and the command head's input."""
     speed_dim: int = 32
@@ -126,6 +131,10 @@ class TeacherConfig:
             raise ValueError(f"bev_size={self.bev_size!r} is invalid: expected at least 32 px")
         if not isinstance(self.pixels_per_meter, (int, float)) or isinstance(self.pixels_per_meter, bool) or not self.pixels_per_meter > 0:
             raise ValueError(f"pixels_per_meter={self.pixels_per_meter!r} is invalid: expected a number > 0")
+        if self.stem not in STEMS:
+            raise ValueError(f"stem={self.stem!r} is invalid: expected one of {STEMS}")
+        if self.depth not in RESNET_BLOCKS:
+            raise ValueError(f"depth={self.depth!r} is invalid: expected one of {tuple(RESNET_BLOCKS)}")
         for name in ("stem_pool", "brake_head"):
             if type(getattr(self, name)) is not bool:
                 raise ValueError(f"{name}={getattr(self, name)!r} is invalid: expected True or False")
@@ -171,7 +180,7 @@ class TeacherConfig:
         return {"observation": "teacher", "preset": self.preset, **self.env_settings()}
 
 
-LEGACY_MODEL_SETTINGS: dict[str, Any] = {"brake_head": False}
+LEGACY_MODEL_SETTINGS: dict[str, Any] = {"brake_head": False, "stem": "conv7", "depth": "resnet18"}
 """What models made before a setting existed had: their checkpoints' ``model_config`` lacks it."""
 
 
@@ -179,11 +188,13 @@ class GroupedGRU(nn.Module):
     """``groups`` independent GRUs (PyTorch's ``nn.GRU`` equations, one layer) run side by side.
 
     The six command branches each own their GRUs; stepping them together as batched
-    matrix products costs one small kernel per step instead of six, which is most of
-    the head's time at batch 1 (closed-loop driving): about 18 -> 8 ms per tick of
-    the ``cpu`` teacher on one core here.
+    matrix products costs one small kernel per step instead of six.
 
-    ``forward(inputs, h0)``: ``inputs`` (G, B, T, I) and ``h0`` (G, B, H) -> outputs (G, B, T, H).
+    ``forward(inputs, h0, steps=None)``: ``inputs`` (T, G, B, I), steps first, or (G, B, I)
+    fed at each of ``steps`` steps (its input gates computed once), and ``h0`` (G, B, H)
+    -> the hidden states (T, G, B, H). Steps come first so that each step's gates and
+    state are contiguous blocks: along a later axis, splitting and stacking them (and
+    their gradients) were strided copies of the whole tensor.
     """
 
     def __init__(self, groups: int, input_size: int, hidden_size: int):
@@ -197,15 +208,21 @@ class GroupedGRU(nn.Module):
         for weight in self.parameters():
             nn.init.uniform_(weight, -bound, bound)
 
-    def forward(self, inputs: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
-        groups, batch, steps, _ = inputs.shape
+    def forward(self, inputs: torch.Tensor, h0: torch.Tensor, steps: int | None = None) -> torch.Tensor:
+        if inputs.ndim == 3:
+            if steps is None:
+                raise ValueError("a (G, B, I) input is fed at every step: give the number of steps")
+            return self.recur([torch.baddbmm(self.bias_ih, inputs, self.weight_ih)] * int(steps), h0)
         # the input gates of every step at once: only the recurrence is sequential
-        gates_i = torch.baddbmm(self.bias_ih, inputs.reshape(groups, batch * steps, -1), self.weight_ih).view(groups, batch, steps, -1)
+        return self.recur(torch.matmul(inputs, self.weight_ih) + self.bias_ih, h0)
+
+    def recur(self, gates: torch.Tensor | list[torch.Tensor], h0: torch.Tensor) -> torch.Tensor:
+        """The recurrence on precomputed input gates (T, G, B, 3H) (``x W_ih + b_ih``) from ``h0`` (G, B, H) -> (T, G, B, H)."""
+        if isinstance(gates, torch.Tensor):
+            gates = gates.unbind(0)  # unbind, not indexing: each index's backward would fill a zero tensor of the whole input
         h = h0
         out = []
-        # unbind and chunk, not indexing: the backward of each index or slice would fill a
-        # zero tensor of the whole input (most of the head's training time)
-        for gi in gates_i.unbind(2):
+        for gi in gates:
             i_r, i_z, i_n = gi.chunk(3, dim=-1)
             h_r, h_z, h_n = torch.baddbmm(self.bias_hh, h, self.weight_hh).chunk(3, dim=-1)
             r = torch.sigmoid(i_r + h_r)
@@ -213,11 +230,11 @@ class GroupedGRU(nn.Module):
             n = torch.tanh(i_n + r * h_n)
             h = n + z * (h - n)  # (1 - z) * n + z * h
             out.append(h)
-        return torch.stack(out, dim=2)
+        return torch.stack(out)
 
 
 class GroupedLinear(nn.Module):
-    """``groups`` independent linear layers: (G, ..., I) -> (G, ..., O)."""
+    """``groups`` independent linear layers: (..., G, B, I) -> (..., G, B, O) (group ``g`` maps slice ``g``)."""
 
     def __init__(self, groups: int, in_features: int, out_features: int):
         super().__init__()
@@ -228,9 +245,7 @@ class GroupedLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        shape = x.shape
-        out = torch.baddbmm(self.bias, x.reshape(shape[0], -1, shape[-1]), self.weight)
-        return out.view(*shape[:-1], -1)
+        return torch.matmul(x, self.weight) + self.bias
 
 
 class WaypointHead(nn.Module):
@@ -255,17 +270,22 @@ class WaypointHead(nn.Module):
         batch = feature.shape[0]
         commands = self.command_embedding.weight.unsqueeze(1).expand(-1, batch, -1)  # (6, B, command_dim)
         branch_input = torch.cat([feature.unsqueeze(0).expand(NUM_COMMANDS, -1, -1), commands], dim=2)
-        steps = branch_input.unsqueeze(2).expand(-1, -1, NUM_WAYPOINTS, -1)
-        out = self.cast_gru(steps, feature.new_zeros(NUM_COMMANDS, batch, self.cast_hidden))
-        first = torch.cumsum(self.cast_out(out), dim=2)  # (6, B, 10, 2)
-        goal_steps = (goal / POSITION_SCALE_M).view(1, batch, 1, 2).expand(NUM_COMMANDS, -1, NUM_WAYPOINTS, -1)
+        out = self.cast_gru(branch_input, feature.new_zeros(NUM_COMMANDS, batch, self.cast_hidden), steps=NUM_WAYPOINTS)  # (10, 6, B, H)
+        first = torch.cumsum(self.cast_out(out), dim=0)  # (10, 6, B, 2)
         h0 = feature.unsqueeze(0).expand(NUM_COMMANDS, -1, -1)
+        # the refinement reads (waypoint, goal) / POSITION_SCALE_M: the goal's share of its input
+        # gates is the same at every step and pass, and the waypoint's is two multiply-adds
+        # (a matrix product over 2 inputs is mostly overhead)
+        gru = self.refine_gru
+        goal_gates = torch.baddbmm(gru.bias_ih, (goal / POSITION_SCALE_M).unsqueeze(0).expand(NUM_COMMANDS, -1, -1), gru.weight_ih[:, 2:])
+        w_x, w_y = (gru.weight_ih[:, k : k + 1] / POSITION_SCALE_M for k in (0, 1))  # (6, 1, 3H)
         waypoints, refined = first, []
         for _ in range(self.refine_iterations):
-            out = self.refine_gru(torch.cat([waypoints / POSITION_SCALE_M, goal_steps], dim=3), h0)
-            waypoints = waypoints + self.refine_out(out)
+            gates = torch.addcmul(torch.addcmul(goal_gates, waypoints[..., 0:1], w_x), waypoints[..., 1:2], w_y)  # (10, 6, B, 3H)
+            waypoints = waypoints + self.refine_out(gru.recur(gates, h0))
             refined.append(waypoints)
-        return first.transpose(0, 1), torch.stack(refined).transpose(1, 2)
+        # (10, 6, B, 2) -> (B, 6, 10, 2)
+        return first.permute(2, 1, 0, 3), torch.stack(refined).permute(0, 3, 2, 1, 4)
 
 
 class Teacher(nn.Module):
@@ -296,7 +316,7 @@ class Teacher(nn.Module):
         self.cfg = cfg or TeacherConfig()
         cfg = self.cfg
         # channels-last convolutions train about 1.7 times faster on CPU (oneDNN's preferred layout)
-        self.backbone = ResNet(cfg.in_channels, cfg.base_width, "resnet18", stem_pool=cfg.stem_pool).to(memory_format=torch.channels_last)
+        self.backbone = ResNet(cfg.in_channels, cfg.base_width, cfg.depth, stem_pool=cfg.stem_pool, stem=cfg.stem).to(memory_format=torch.channels_last)
         bev_dim = self.backbone.widths[-1]
         self.speed_mlp = nn.Sequential(nn.Linear(1, cfg.speed_dim), nn.ReLU(inplace=True), nn.Linear(cfg.speed_dim, cfg.speed_dim), nn.ReLU(inplace=True))
         self.goal_mlp = nn.Sequential(nn.Linear(2, cfg.goal_dim), nn.ReLU(inplace=True), nn.Linear(cfg.goal_dim, cfg.goal_dim), nn.ReLU(inplace=True))
@@ -309,9 +329,12 @@ class Teacher(nn.Module):
     def feature_shapes(self) -> list[tuple[int, int, int]]:
         """(C, H, W) of the three feature maps ``forward`` returns, for this config's BEV size."""
         size = self.cfg.bev_size
-        size = (size + 1) // 2  # stem conv, stride 2
-        if self.cfg.stem_pool:
-            size = (size + 1) // 2
+        if self.cfg.stem == "patch4":
+            size = size // 4
+        else:
+            size = (size + 1) // 2  # stem conv, stride 2
+            if self.cfg.stem_pool:
+                size = (size + 1) // 2
         shapes = []
         for k, width in enumerate(self.backbone.widths):
             if k > 0:
@@ -331,10 +354,7 @@ class Teacher(nn.Module):
             raise ValueError(f"speed must be (B,) or (B, 1) m/s, got {tuple(speed.shape)}")
         if tuple(goal.shape) != (batch, 2):
             raise ValueError(f"goal must be (B, 2) metres in the ego frame, got {tuple(goal.shape)}")
-        # to channels-last while still one byte a value: one cheap copy instead of two float ones
-        x = bev.contiguous(memory_format=torch.channels_last)
-        x = x.to(torch.float32).mul_(1.0 / 255.0) if bev.dtype == torch.uint8 else x.float()
-        return x, speed.float(), goal.float()
+        return bev if bev.dtype == torch.uint8 else bev.float(), speed.float(), goal.float()
 
     def forward(self, bev: torch.Tensor, speed: torch.Tensor, goal: torch.Tensor) -> dict[str, Any]:
         x, speed, goal = self._check_inputs(bev, speed, goal)

@@ -12,7 +12,7 @@ from cat_gym.sensors import BevRenderer
 from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
 from cat_gym.world.state import LIGHT_GREEN, LIGHT_RED
 from policies.controller import WaypointController
-from policies.bev_guard import (PEDESTRIAN_ZONE, SIDE_ZONE, BevGuard, Corridor, PedestrianZone, SideZone, corridor_slices, path_coordinates,
+from policies.bev_guard import (PEDESTRIAN_ZONE, BevGuard, Corridor, PedestrianZone, corridor_slices, path_coordinates,
                                path_poses)
 
 from town_fixture import snapshot, straight_town
@@ -221,50 +221,6 @@ def test_path_poses_lie_on_the_plan_facing_along_it():
     poses = path_poses(bend, np.array([0.5, 1.0 + 0.5 * np.sqrt(2.0), 1.0 + np.sqrt(2.0) + 1.0]))
     np.testing.assert_allclose(poses, [[0.5, 0.0, 0.0], [1.5, 0.5, np.pi / 4], [2.0, 2.0, np.pi / 2]], atol=1e-12)
     np.testing.assert_allclose(path_poses(None, np.array([3.0])), [[3.0, 0.0, 0.0]])
-
-
-def plan_at(speed_mps, angle_deg=0.0):
-    """Ten waypoints 0.25 s apart at ``speed_mps`` (at least 2 m/s), turned ``angle_deg`` to the left."""
-    a, d = np.radians(angle_deg), max(speed_mps, 2.0) * 0.25 * np.arange(1, 11)
-    return np.stack([d * np.cos(a), d * np.sin(a)], axis=1)
-
-
-def test_a_lane_change_into_a_car_alongside_asks_for_a_stop(renderer):
-    guard = BevGuard("full", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, beside=SIDE_ZONE)
-    ego = (50.0, -5.25, 0.0)  # the right lane of the two going +x; the left one is 3.5 m to the left
-
-    def bev(dx, dy, car_mps, ego_mps=0.0, preset=renderer):
-        return preset.render([snapshot(ego=ego, ego_speed=ego_mps, vehicles=[(ego[0] + dx, ego[1] + dy, 0.0, car_mps)])], route_ahead(y=-5.25))
-
-    # standing half into the next lane beside a standing car (0.45 m between them): merging into it waits, going on does not
-    beside = bev(2.0, 2.5, 0.0)
-    assert guard(beside, plan_at(2.0, 12.0)) == "vehicle_beside"
-    assert guard(beside, plan_at(2.0)) is None and guard(beside, plan_at(2.0, -12.0)) is None
-    assert guard(bev(-8.0, 2.5, 0.0), plan_at(2.0, 12.0)) is None  # a car standing behind (for the ego) holds nothing
-    # moving at 8 m/s beside a car of the next lane at 8 m/s: a lane change into it waits, keeping the lane does not
-    alongside = bev(0.0, 3.5, 8.0, ego_mps=8.0)
-    assert guard(alongside, plan_at(8.0, 12.0), speed_mps=8.0) == "vehicle_beside"
-    assert guard(alongside, plan_at(8.0), speed_mps=8.0) is None and guard(alongside, plan_at(8.0, -12.0), speed_mps=8.0) is None
-    assert guard(bev(0.0, 3.5, 0.0, ego_mps=8.0), plan_at(8.0, 12.0), speed_mps=8.0) is None  # passing a standing car
-    # a car coming up from behind at 10 m/s, 6 m back, seen in the forecasts before it is alongside
-    from_behind = bev(-6.0, 3.5, 10.0, ego_mps=4.0)
-    assert guard(from_behind, plan_at(4.0, 12.0), speed_mps=4.0) == "vehicle_beside"
-    assert guard(from_behind, plan_at(4.0), speed_mps=4.0) is None
-    assert guard(bev(-6.0, 3.5, 4.0, ego_mps=4.0), plan_at(4.0, 12.0), speed_mps=4.0) is None  # as slow as the ego: it stays behind
-    # beside_standing=False (the teacher after giving up a wait): a standing car is passed, a moving one still waited for
-    assert guard(beside, plan_at(2.0, 12.0), beside_standing=False) is None
-    assert guard(from_behind, plan_at(4.0, 12.0), speed_mps=4.0, beside_standing=False) == "vehicle_beside"
-    assert guard(alongside, plan_at(8.0, 12.0), speed_mps=8.0, beside_standing=False) == "vehicle_beside"
-    history = BevRenderer(straight_town(), size_px=SIZE, pixels_per_meter=PPM, ego_offset_px=bev_ego_offset_px(SIZE), channels="history")
-    no_forecasts = BevGuard("history", SIZE, PPM, pedestrians=None, red_lights=None, vehicles_ahead=None, beside=SIDE_ZONE)
-    assert no_forecasts(bev(-6.0, 3.5, 10.0, ego_mps=4.0, preset=history), plan_at(4.0, 12.0), speed_mps=4.0) is None
-    assert no_forecasts(bev(2.0, 2.5, 0.0, preset=history), plan_at(2.0, 12.0)) == "vehicle_beside"
-    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None)(beside, plan_at(2.0, 12.0)) is None  # not watched by default
-    assert BevGuard("full", SIZE, PPM, vehicles_ahead=None, beside=SideZone(sweep_m=0.0, forecast_s=0.0))(beside, plan_at(2.0, 12.0)) is None  # only where it stands
-    with pytest.raises(ValueError, match="margin_m"):
-        SideZone(margin_m=-0.1)
-    with pytest.raises(ValueError, match="beside"):
-        BevGuard("full", SIZE, PPM, beside={"sweep_m": 4.0})
 
 
 def test_a_turn_that_would_sweep_the_side_into_a_pedestrian_asks_for_a_stop(renderer):

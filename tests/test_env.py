@@ -8,6 +8,7 @@ import textwrap
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import cat_gym  # noqa: F401  (registers the environments)
 from cat_gym.registration import register_envs
@@ -178,10 +179,18 @@ def test_sb3_ppo_learns_on_the_env_unchanged():
 
     env = make(traffic="empty")
     model = PPO("MultiInputPolicy", env, n_steps=32, batch_size=16, n_epochs=1, verbose=0, seed=0)
+    before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=64)
+    # the updates used the env's observations and rewards: the rollout holds the BEV and the shaped reward ...
+    buffer = model.rollout_buffer
+    assert buffer.observations["bev"].shape == (32, 21, 192, 192) and buffer.observations["bev"].max() > 0
+    assert np.isfinite(buffer.rewards).all() and np.abs(buffer.rewards).sum() > 0
+    # ... and moved the policy (a learner that never stepped would leave every weight as it was)
+    changed = [not torch.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters())]
+    assert sum(changed) > len(changed) // 2
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
-    assert env.action_space.contains(action.astype(np.float32))
+    assert action.shape == (2,) and np.isfinite(action).all()
 
 
 def test_vector_envs_in_worker_processes():

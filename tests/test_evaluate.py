@@ -54,6 +54,9 @@ def test_results_file_matches_the_contract(tmp_path):
     assert {"ds_mean", "ds_std", "rc_mean", "rc_std", "is_mean", "is_std", "km_driven", "per_km"} <= set(summary)
     assert set(summary["per_km"]) == {"ped", "veh", "lc", "red", "or", "dev", "to", "blk"}
     assert "| expert |" in make_table([on_disk], "markdown")
+    provenance = on_disk["provenance"]
+    assert provenance["command"] == on_disk["command"] and provenance["cat_gym_version"] == cat_gym.__version__
+    assert provenance["date"].endswith("Z") and "checkpoint" not in provenance  # the expert loads none
 
 
 def test_a_crashing_agent_is_recorded_not_fatal(tmp_path):
@@ -199,3 +202,44 @@ def test_trace_writes_where_the_ego_stood_long():
     assert last["stop"]["duration_s"] >= 3.0 and trace.finish(env) == []
     with pytest.raises(ValueError, match="min_stop_s"):
         InfractionTrace(min_stop_s=0)
+
+
+def _random_teacher(path) -> str:
+    """A small untrained teacher that drives (every branch's first pass steps about 1 m per 0.25 s, the
+    brake classifier says go) with random weights elsewhere, so its plans depend on what it sees."""
+    import torch
+
+    from cat_gym.training.common import atomic_torch_save, make_checkpoint
+    from policies.teacher import Teacher, TeacherConfig
+
+    torch.manual_seed(0)
+    cfg = TeacherConfig.from_preset("cpu", "full", base_width=8, hidden_dim=32, speed_dim=8, goal_dim=8, command_dim=4, cast_hidden=16,
+                                    refine_iterations=1)
+    model = Teacher(cfg)
+    with torch.no_grad():
+        model.head.cast_out.bias[:, 0, 0] += 1.0
+        model.brake_mlp[-1].bias.fill_(-5.0)
+    return str(atomic_torch_save(make_checkpoint("teacher", model, cfg.as_dict()), path))
+
+
+def test_lockstep_and_parallel_workers_give_the_records_of_one_route_at_a_time(tmp_path):
+    """A learned agent drives the routes of a worker in lockstep (one forward pass for all): the records
+    are those of each route driven alone, and the same on 1 and 2 workers."""
+    checkpoint = _random_teacher(tmp_path / "random.pt")
+    keys = ("route", "repetition", "ds", "rc", "driven_m", "status", "infractions")
+
+    def records(routes, workers, name):
+        results = evaluate(EvalConfig(agent="teacher", checkpoint=checkpoint, suite="quick", routes=routes, repetitions=1, workers=workers,
+                                      out=str(tmp_path / name)), progress=False)
+        return {r["route"]: {k: r[k] for k in keys} for r in results["routes"]}
+
+    together = records([0, 1, 3], 1, "together")
+    provenance = json.loads((tmp_path / "together" / "results.json").read_text())["provenance"]
+    import hashlib
+
+    assert provenance["checkpoint"] == "random.pt"
+    assert provenance["checkpoint_sha256"] == hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
+    assert len({r["driven_m"] for r in together.values()}) == 3 and all(r["status"] != "failed" for r in together.values())
+    for index, route in zip((0, 1, 3), sorted(together)):
+        assert records([index], 1, f"alone{index}") == {route: together[route]}
+    assert records([0, 1, 3], 2, "two_workers") == together

@@ -236,14 +236,17 @@ def test_unknown_agent_and_scenario_are_rejected():
 
 def test_naive_follower_runs_red_lights_and_collides_where_the_expert_does_not():
     env = CatUrbanEnv(town="Town05", traffic="dense")
-    kinds = set()
+    kinds: dict[str, set] = {"route_follower": set(), "expert": set()}
     for r in range(3):
-        env.reset(seed=r, options={"route": r})
-        follower = load_agent("route_follower")
-        info = drive(env, follower, max_ticks=3000)
-        kinds |= {i["kind"] for i in info["infractions"]}
-    assert {"red_light", "vehicle"} <= kinds
-    assert math.isfinite(info["route_completion"])
+        for name in kinds:
+            env.reset(seed=r, options={"route": r})
+            agent = load_agent(name)
+            agent.reset(env)
+            info = drive(env, agent, max_ticks=3000)
+            kinds[name] |= {i["kind"] for i in info["infractions"]}
+            assert math.isfinite(info["route_completion"])
+    assert {"red_light", "vehicle"} <= kinds["route_follower"]
+    assert not {"red_light", "vehicle"} & kinds["expert"], kinds["expert"]
 
 
 def test_corner_cutter_leaves_its_lanes_where_the_route_follower_does_not():

@@ -30,7 +30,7 @@ from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
 from cat_gym.world.geometry import box_corners
 from policies.losses import brake_labels, teacher_bc_loss
 from policies.teacher import GroupedGRU, Teacher, TeacherConfig, select_command
-from policies.teacher_agent import TeacherAgent, load_teacher
+from policies.teacher_agent import TeacherAgent, TeacherRulesAgent, load_teacher
 
 TINY = {"base_width": 8, "hidden_dim": 32, "speed_dim": 8, "goal_dim": 8, "command_dim": 4, "cast_hidden": 16, "refine_iterations": 2}
 """A teacher small enough for quick tests (the cpu preset's BEV, fewer channels)."""
@@ -73,7 +73,7 @@ def test_outputs_and_feature_maps_have_the_documented_shapes(preset):
     batch = _batch(cfg, 2)
     with torch.no_grad():
         out = model(batch["bev"], batch["speed"], batch["goal"])
-    refine = {"cpu": 3, "paper": 5}[preset]
+    refine = {"cpu": 2, "paper": 5}[preset]
     assert out["waypoints"].shape == (2, 6, 10, 2)
     assert out["first_pass"].shape == (2, 6, 10, 2)
     assert out["refinements"].shape == (refine, 2, 6, 10, 2)
@@ -110,7 +110,7 @@ def test_grouped_gru_is_six_independent_torch_grus():
     torch.manual_seed(0)
     grouped = GroupedGRU(3, 5, 7)
     x, h0 = torch.randn(3, 4, 10, 5), torch.randn(3, 4, 7)
-    out = grouped(x, h0)
+    out = grouped(x.permute(2, 0, 1, 3), h0)
     for k in range(3):
         reference = torch.nn.GRU(5, 7, batch_first=True)
         with torch.no_grad():
@@ -119,7 +119,9 @@ def test_grouped_gru_is_six_independent_torch_grus():
             reference.bias_ih_l0.copy_(grouped.bias_ih[k, 0])
             reference.bias_hh_l0.copy_(grouped.bias_hh[k, 0])
         expected, _ = reference(x[k], h0[k : k + 1])
-        torch.testing.assert_close(out[k], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out[:, k].transpose(0, 1), expected, atol=1e-5, rtol=1e-5)
+    constant = grouped(x[:, :, 0], h0, steps=10)
+    torch.testing.assert_close(constant, grouped(x[:, :, 0].expand(10, -1, -1, -1), h0))
 
 
 def test_select_command_takes_each_samples_branch():
@@ -226,7 +228,7 @@ def test_a_displaced_pose_shifts_the_view_and_labels_that_lead_back(logs):
 
 def test_standing_ticks_are_thinned_and_never_displaced(logs):
     from cat_gym.data.dataset import PoseAugmented
-    from cat_gym.training.teacher import _thinned_indices
+    from cat_gym.training.teacher import thinned_indices
 
     ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
     stationary = ds.stationary_mask()
@@ -234,10 +236,10 @@ def test_standing_ticks_are_thinned_and_never_displaced(logs):
     i = int(np.flatnonzero(stationary)[0])
     li, t = ds.locate(i)
     assert float(ds.log(li).speed(t)[0]) < 0.1 and np.abs(ds.log(li).waypoints(t)).max() < 0.5
-    kept = _thinned_indices(stationary, 0.0, seed=0)
+    kept = thinned_indices(stationary, 0.0, seed=0)
     np.testing.assert_array_equal(kept, np.flatnonzero(~stationary))
-    assert len(_thinned_indices(stationary, 1.0, seed=0)) == len(ds)
-    assert np.flatnonzero(~stationary).size < len(_thinned_indices(stationary, 0.5, seed=0)) < len(ds)
+    assert len(thinned_indices(stationary, 1.0, seed=0)) == len(ds)
+    assert np.flatnonzero(~stationary).size < len(thinned_indices(stationary, 0.5, seed=0)) < len(ds)
     always = PoseAugmented(ds, fraction=1.0)
     np.testing.assert_array_equal(always[i]["bev"].numpy(), ds[i]["bev"].numpy())
     j = next(k for k in range(len(ds)) if float(ds.sample(*ds.locate(k))["speed"][0]) > 2.0)
@@ -249,7 +251,7 @@ def test_standing_ticks_are_thinned_and_never_displaced(logs):
 
 
 def test_turning_ticks_are_repeated(logs):
-    from cat_gym.training.teacher import _with_turns_repeated
+    from cat_gym.training.teacher import with_turns_repeated
 
     ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
     turning = ds.turning_mask(2.0)
@@ -258,21 +260,16 @@ def test_turning_ticks_are_repeated(logs):
         last = ds.log(ds.locate(index)[0]).waypoints(ds.locate(index)[1])[-1]
         assert (abs(last[1]) > 2.0) == expected, f"the last waypoint {last} of tick {index}"
     everything = np.arange(len(ds))
-    repeated = _with_turns_repeated(turning, everything, 3)
+    repeated = with_turns_repeated(turning, everything, 3)
     np.testing.assert_array_equal(np.bincount(repeated, minlength=len(ds)), 1 + 2 * turning)
     np.testing.assert_array_equal(repeated[: len(ds)], everything)
     assert np.all(np.diff(repeated[len(ds): len(ds) + int(turning.sum())]) > 0), "each copy keeps tick order"
-    assert _with_turns_repeated(turning, everything, 1) is everything
+    assert with_turns_repeated(turning, everything, 1) is everything
     both = ds.stationary_and_turning_masks(2.0)  # one pass over the logs gives the same two masks
     np.testing.assert_array_equal(both[0], ds.stationary_mask())
     np.testing.assert_array_equal(both[1], turning)
     with pytest.raises(ValueError, match="turn_repeat"):
         TeacherTrainConfig(turn_repeat=0).resolved()
-    # a run saved before the setting existed repeated nothing; it resumes only as such
-    from cat_gym.training.teacher import saved_identity
-
-    old = {k: v for k, v in TeacherTrainConfig(turn_repeat=1).resolved().identity().items() if not k.startswith("turn_")}
-    assert saved_identity({"identity": old}) == TeacherTrainConfig(turn_repeat=1).resolved().identity()
 
 
 def test_training_command_repeats_the_settings_that_differ():
@@ -281,36 +278,54 @@ def test_training_command_repeats_the_settings_that_differ():
     plain = train_command(TeacherTrainConfig(data="d", out="o", val_data="v"))
     assert plain == "cat-gym train teacher --data d --preset cpu --bev-channels full --out o --val-data v"
     changed = train_command(TeacherTrainConfig(data="d", out="o", bev_channels="basic", epochs=5, turn_repeat=1, samples_per_epoch=0,
-                                               model_overrides={"base_width": 8}))
+                                               model={"base_width": 8}, fresh=True))
     assert changed == ("cat-gym train teacher --data d --preset cpu --bev-channels basic --out o --epochs 5 --samples-per-epoch 0 "
                        "--turn-repeat 1 --model '{\"base_width\": 8}'")
     assert "--epochs" not in train_command(TeacherTrainConfig(preset="paper", epochs=80))
     for bad in (0, 11, 4.0):
         with pytest.raises(ValueError, match="pose_lead_back"):
             TeacherTrainConfig(data="d", out="o", pose_lead_back=bad).resolved()
+    for bad, name in (({"precision": "fp16"}, "precision"), ({"lr": 0.0}, "lr"), ({"model": {"width": 3}}, "unknown teacher setting"),
+                      ({"preset": "huge"}, "preset")):
+        with pytest.raises(ValueError, match=name):
+            TeacherTrainConfig(**bad).resolved()
 
 
 def test_recorded_training_command_parses_back_to_the_same_settings():
+    import dataclasses
     import shlex
 
-    from cat_gym.cli import build_parser, train_config
+    from cat_gym.cli import build_parser
+    from cat_gym.training.config import config_from_args, field_docs
     from cat_gym.training.teacher import train_command
 
-    from cat_gym.cli import train_setting_flags
-
     cfg = TeacherTrainConfig(data="d", out="o", val_data="v", epochs=5, lr=1e-3, keep_stationary=0.5, speed_dropout=0.0, workers=2, seed=3,
-                             pose_lateral_m=2.5, pose_yaw_deg=15.0, pose_lead_back=10, model_overrides={"base_width": 8})
+                             pose_lateral_m=2.5, pose_yaw_deg=15.0, pose_lead_back=10, precision="fp32", model={"base_width": 8})
     assert "--pose-lead-back 10" in train_command(cfg)
-    parsed = train_config(build_parser().parse_args(shlex.split(train_command(cfg))[1:]))
+    args = build_parser().parse_args(shlex.split(train_command(cfg))[1:])
+    parsed = config_from_args(TeacherTrainConfig, args)
     assert parsed.resolved().identity() == cfg.resolved().identity()
-    # every setting that tells runs apart can be given on the command line (--model: the overrides)
-    assert set(cfg.identity()) - set(train_setting_flags()) == {"model_overrides"}
+    # every field is a flag whose help is the field's docstring
+    docs = field_docs(TeacherTrainConfig)
+    assert set(docs) == {f.name for f in dataclasses.fields(TeacherTrainConfig)}
+    help_text = _help(["train", "teacher", "--help"])
+    assert "--pose-lead-back" in help_text and "displaced pose" in " ".join(help_text.split())
+
+
+def _help(argv: list[str]) -> str:
+    import contextlib
+    import io
+
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer), pytest.raises(SystemExit):
+        main(argv)
+    return buffer.getvalue()
 
 
 def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
     out = tmp_path / "run"
     cfg = TeacherTrainConfig(data=str(logs), out=str(out), epochs=2, batch_size=16, samples_per_epoch=32, val_samples=16, workers=0,
-                             log_every=1, model_overrides=TINY)
+                             log_every=1, model=TINY)
     summary = train_teacher(cfg, progress=False)
     assert [r["epoch"] for r in summary["history"]] == [1, 2] and summary["steps"] == 4
     for name in ("best.pt", "last.pt"):
@@ -334,10 +349,28 @@ def test_training_writes_checkpoints_and_logs_and_resumes(logs, tmp_path):
         train_teacher(TeacherTrainConfig(**{**cfg.__dict__, "lr": 1e-2}), progress=False)
 
 
+def test_a_killed_and_resumed_run_reaches_the_parameters_of_an_uninterrupted_one(logs, tmp_path):
+    def run(name, epochs):
+        cfg = TeacherTrainConfig(data=str(logs), out=str(tmp_path / name), epochs=epochs, batch_size=16, samples_per_epoch=48, val_samples=16,
+                                 workers=0, model=TINY, precision="fp32")
+        return train_teacher(cfg, progress=False)
+
+    whole = run("whole", 3)
+    run("killed", 1)  # a run stopped after its first epoch (an epoch cut by a kill is redone), then run again
+    resumed = run("killed", 3)
+    assert resumed["steps"] == whole["steps"] == 9
+    a = torch.load(tmp_path / "whole" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "killed" / "last.pt", weights_only=True)
+    assert a["step"] == b["step"]
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    assert [r["train_total"] for r in resumed["history"]] == [r["train_total"] for r in whole["history"]]
+
+
 def test_speed_dropout_hides_the_speed_from_the_share_it_drops(logs, tmp_path):
     def speed_weights(dropout: float) -> torch.Tensor:
         cfg = TeacherTrainConfig(data=str(logs), out=str(tmp_path / f"run{dropout}"), epochs=1, batch_size=16, samples_per_epoch=32,
-                                 val_samples=16, workers=0, model_overrides=TINY, speed_dropout=dropout)
+                                 val_samples=16, workers=0, model=TINY, speed_dropout=dropout)
         train_teacher(cfg, progress=False)
         return torch.load(tmp_path / f"run{dropout}" / "last.pt", weights_only=True)["model"]["speed_mlp.0.weight"]
 
@@ -373,12 +406,9 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
     np.testing.assert_allclose(stop.info["waypoints"][:, 0], np.arange(1.0, 11.0), atol=1e-5)  # the plan still says go
     assert TeacherAgent(checkpoint=stop_path, brake_threshold=None).act(None, obs)[1] > 0.0  # the classifier ignored
     standing = dict(obs, speed=np.array([0.0], np.float32))
-    for creep_over_brake, creeps in ((True, True), (False, False)):
-        agent = TeacherAgent(checkpoint=stop_path, creep_over_brake=creep_over_brake)
-        accel = [agent.act(None, standing)[1] for _ in range(250)]  # 25 s standing: past the 20 s creep wait
-        assert (max(accel) > 0.0) == creeps
-    with pytest.raises(ValueError, match="creep_over_brake"):
-        TeacherAgent(checkpoint=stop_path, creep_over_brake="no")
+    agent = TeacherAgent(checkpoint=stop_path)
+    accel = [agent.act(None, standing)[1] for _ in range(250)]  # 25 s standing: past the 20 s creep wait
+    assert max(accel[:195]) == -1.0 and max(accel) > 0.0, "the shared creep rule frees a car its classifier keeps stopped"
     with pytest.raises(ValueError, match="brake_threshold"):
         TeacherAgent(checkpoint=stop_path, brake_threshold=-0.5)
 
@@ -399,88 +429,58 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     red["bev"][1, rows, cols] = 255  # the route crosses the line
     green["bev"][14, rows, cols] = 80
     green["bev"][1, rows, cols] = 255
-    guarded = TeacherAgent(checkpoint=go_path, guard=True)
+    guarded = TeacherRulesAgent(checkpoint=go_path, guard=True)
     for case, reason in ((obs, None), (green, None), (off_route, None), (pedestrian, "pedestrian"), (red, "red_light")):
         accel = guarded.act(None, case)[1]
         assert guarded.info["guard"] == reason
         assert (accel == -1.0) == (reason is not None)
-    assert TeacherAgent(checkpoint=go_path, guard=False).act(None, pedestrian)[1] > 0.0  # no guard
-    assert TeacherAgent(checkpoint=go_path).guard is not None  # on by default
-    only_red = TeacherAgent(checkpoint=go_path, guard={"red_lights": {}})
+    assert TeacherRulesAgent(checkpoint=go_path, guard=False).act(None, pedestrian)[1] > 0.0  # no guard
+    assert TeacherAgent(checkpoint=go_path).act(None, pedestrian)[1] > 0.0  # the model alone reads no rule
+    assert TeacherRulesAgent(checkpoint=go_path).guard is not None  # on by default
+    only_red = TeacherRulesAgent(checkpoint=go_path, guard={"red_lights": {}})
     assert only_red.act(None, pedestrian)[1] > 0.0 and only_red.act(None, red)[1] == -1.0
-    short = TeacherAgent(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
+    short = TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
     assert short.act(None, pedestrian)[1] > 0.0  # the pedestrian is beyond a 0.3 m corridor
     # the guard's stop (a hold, or by default at red lines a pause): a classifier that says stop no longer
     # creeps over the red line; once the line goes, a pause has counted the 25 s stood, a hold has not
     standing = dict(red, speed=np.array([0.0], np.float32))
     cleared = dict(standing, bev=obs["bev"])
     for pauses, creeps_at_once in (((), False), (["red_light"], True)):  # (the default pauses at red lines)
-        agent = TeacherAgent(checkpoint=stop_path, guard=True, guard_pauses=pauses)
+        agent = TeacherRulesAgent(checkpoint=stop_path, guard=True, guard_pauses=pauses)
         assert max(agent.act(None, standing)[1] for _ in range(250)) == -1.0
         assert (agent.act(None, cleared)[1] > 0.0) == creeps_at_once
     with pytest.raises(ValueError, match="guard_pauses"):
-        TeacherAgent(checkpoint=go_path, guard_pauses=["red"])
+        TeacherRulesAgent(checkpoint=go_path, guard_pauses=["red"])
     # a vehicle just ahead stops only a creep
     vehicle = dict(standing, bev=obs["bev"].copy())
     vehicle["bev"][6, rows, cols] = 255
     for guard, creeps in ((True, True), (False, True), ({"vehicles": {}}, False)):
-        agent = TeacherAgent(checkpoint=stop_path, guard=guard)
+        agent = TeacherRulesAgent(checkpoint=stop_path, guard=guard)
         assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
-    assert TeacherAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
+    assert TeacherRulesAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
     # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, watched by default)
     moving_vehicle = dict(vehicle, speed=np.array([3.0], np.float32))
-    ahead = TeacherAgent(checkpoint=go_path)
+    ahead = TeacherRulesAgent(checkpoint=go_path)
     assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
-    assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
-    # a car touching the ego's flank (vehicle_beside, watched when asked for) is a plain brake, which the creep
-    # rule overrides; named in guard_pauses, a pause that no creep overrides, for beside_give_up_s at most
-    beside_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), -1.0, 1.0, 1.0)
-    flank = dict(moving_vehicle, bev=obs["bev"].copy())
-    flank["bev"][6, beside_rows, 51] = 255  # the pixel column whose centres lie 1.4 m to the ego's right, 0.35 m from its flank
-    standing_flank = dict(flank, speed=np.array([0.0], np.float32))
-    with_beside = {"pedestrians": {}, "red_lights": {}, "vehicles_ahead": {}, "beside": {}}
-    beside = TeacherAgent(checkpoint=go_path, guard=with_beside)
-    assert beside.act(None, flank)[1] == -1.0 and beside.info["guard"] == "vehicle_beside"
-    assert TeacherAgent(checkpoint=go_path).act(None, flank)[1] > 0.0  # not watched by default
-    assert max(beside.act(None, standing_flank)[1] for _ in range(250)) > 0.0  # creeps after 20 s
-    pausing = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"])
-    assert max(pausing.act(None, standing_flank)[1] for _ in range(600)) == -1.0  # 60 s: no creep
-    assert pausing.act(None, dict(standing_flank, bev=obs["bev"]))[1] > 0.0  # gone: it creeps at once (the time counted)
-    giving_up = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"], beside_give_up_s=30.0)
-    accel = [giving_up.act(None, standing_flank)[1] for _ in range(400)]
-    assert max(accel[:295]) == -1.0 and max(accel[305:]) > 0.0  # paused 30 s, then the creep rule rolls on
-    with pytest.raises(ValueError, match="beside_give_up_s"):
-        TeacherAgent(checkpoint=go_path, beside_give_up_s=-1.0)
-    # with beside_release_m, giving up lets the plan drive (no brake, not just creeps) until the car has driven that far
-    releasing = TeacherAgent(checkpoint=go_path, guard=with_beside, guard_pauses=["red_light", "vehicle_beside"], beside_give_up_s=30.0,
-                             beside_release_m=5.0)
-    accel = [releasing.act(None, standing_flank)[1] for _ in range(400)]
-    assert max(accel[:295]) == -1.0 and min(accel[305:]) > 0.0 and releasing.info["beside_released_m"] == 0.0
-    slow_flank = dict(flank, speed=np.array([1.0], np.float32))
-    accel = [releasing.act(None, slow_flank)[1] for _ in range(60)]  # 0.1 m a tick
-    assert min(accel[:45]) > 0.0 and max(accel[55:]) == -1.0 and "beside_released_m" not in releasing.info
-    releasing.reset(None)
-    assert releasing.act(None, standing_flank)[1] == -1.0
+    assert TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
     # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched by default) is a stop
     corner = dict(standing, bev=obs["bev"].copy())
     corner_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), 2.6, 3.2, 1.0)
     corner["bev"][10, corner_rows, 50:52] = 255  # pedestrians_t0, the columns 1.0 and 1.4 m to the ego's right
-    with_pedestrians = TeacherAgent(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
+    with_pedestrians = TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
     assert max(with_pedestrians.act(None, corner)[1] for _ in range(250)) == -1.0 and with_pedestrians.info["guard"] == "pedestrian_beside"
-    assert TeacherAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
-    # by default (since 2026-12-19) a pause: once the pedestrian has gone, the 25 s stood have counted towards the creep
+    assert TeacherRulesAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
+    # by default a pause: once the pedestrian has gone, the 25 s stood have counted towards the creep
     for kwargs, creeps_at_once in (({"guard_pauses": ["red_light"]}, False), ({}, True)):
-        agent = TeacherAgent(checkpoint=stop_path, guard={"pedestrians_beside": {}}, **kwargs)
+        agent = TeacherRulesAgent(checkpoint=stop_path, guard={"pedestrians_beside": {}}, **kwargs)
         assert max(agent.act(None, corner)[1] for _ in range(250)) == -1.0 and agent.info["guard"] == "pedestrian_beside"
         assert (agent.act(None, dict(corner, bev=obs["bev"]))[1] > 0.0) == creeps_at_once
-    assert TeacherAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
-    with pytest.raises(ValueError, match="beside_release_m"):
-        TeacherAgent(checkpoint=go_path, beside_release_m=0.0)
+    assert TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
-                {"beside": {"ahead_m": 1.0}}, {"beside": {"margin_m": -1.0}}, {"pedestrians_beside": {"step_m": 0.0}},
+                {"beside": {}}, {"pedestrians_beside": {"step_m": 0.0}},
                 {"pedestrians_beside": {"ahead_m": 1.0}}):
         with pytest.raises(ValueError):
-            TeacherAgent(checkpoint=go_path, guard=bad)
+            TeacherRulesAgent(checkpoint=go_path, guard=bad)
 
 
 def test_the_route_keeper_steers_a_plan_that_strays_from_the_route_back_towards_it(tmp_path):
@@ -490,20 +490,20 @@ def test_the_route_keeper_steers_a_plan_that_strays_from_the_route_back_towards_
     on_route, right = (dict(obs, bev=obs["bev"].copy()) for _ in range(2))
     on_route["bev"][1, ahead, 44:52] = 255  # the route channel: a 3 m band about y = 0
     right["bev"][1, ahead, 49:57] = 255  # ... about y = -2 m, right of the straight plan
-    kept = TeacherAgent(checkpoint=go_path, guard=False)  # on by default
-    plain = TeacherAgent(checkpoint=go_path, guard=False, route_keeper=False)
+    kept = TeacherRulesAgent(checkpoint=go_path, guard=False)  # on by default
+    plain = TeacherRulesAgent(checkpoint=go_path, guard=False, route_keeper=False)
     assert plain.route_keeper is None
     steer_plain = plain.act(None, right)[0]
     steer_kept = kept.act(None, right)[0]
     assert abs(steer_plain) < 1e-6 and steer_kept > 0.05  # steer > 0 turns right, towards the route
     assert abs(kept.info["route_offset_m"] - 2.0) < 0.3
     np.testing.assert_allclose(kept.info["waypoints"][:, 1], 0.0, atol=1e-5)  # info keeps the model's plan
-    assert abs(TeacherAgent(checkpoint=go_path, guard=False, route_keeper=True).act(None, on_route)[0]) < 1e-6
-    wide = TeacherAgent(checkpoint=go_path, guard=False, route_keeper={"max_offset_m": 3.0})
+    assert abs(TeacherRulesAgent(checkpoint=go_path, guard=False, route_keeper=True).act(None, on_route)[0]) < 1e-6
+    wide = TeacherRulesAgent(checkpoint=go_path, guard=False, route_keeper={"max_offset_m": 3.0})
     assert abs(wide.act(None, right)[0]) < 1e-6  # 2 m is within its bound
     for bad in ({"max_offset": 1.0}, {"max_offset_m": -1.0}, "yes"):
         with pytest.raises(ValueError):
-            TeacherAgent(checkpoint=go_path, route_keeper=bad)
+            TeacherRulesAgent(checkpoint=go_path, route_keeper=bad)
     from policies.teacher_agent import make_route_keeper
 
     basic = {"bev_channels": "basic", "bev_size": 96, "pixels_per_meter": 2.5}  # no route channel
@@ -608,6 +608,8 @@ def test_collisions_of_hand_made_trajectories():
 class OracleAgent:
     """Predicts the logged future itself: open loop must give ADE = FDE = 0 and the expert's collision rate."""
 
+    shift_m = 0.0
+
     name = "oracle"
     observation = "teacher"
 
@@ -615,13 +617,20 @@ class OracleAgent:
         return {"observation": "teacher", "preset": "cpu", "bev_channels": "basic"}
 
     def predict_waypoints(self, batch):
-        return batch["waypoints"]
+        return batch["waypoints"] + torch.tensor([0.0, self.shift_m])
 
     def reset(self, env):
         pass
 
     def act(self, env, obs=None):
         return np.zeros(2, np.float32)
+
+
+class ShiftedOracle(OracleAgent):
+    """The logged future moved 1.5 m to the left: every point is 1.5 m off."""
+
+    name = "shifted"
+    shift_m = 1.5
 
 
 def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path):
@@ -638,3 +647,7 @@ def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path)
     assert table.splitlines()[0] == "| Method | ADE (m) | FDE (m) | Collision (%) |"
     assert table.splitlines()[2].startswith("| oracle | 0.00 | 0.00 |")
     assert make_table([loaded], "csv").splitlines()[0].startswith("Method,ADE_m,FDE_m,Collision_rate")
+    shifted = evaluate_open_loop(OpenLoopConfig(agent="test_teacher:ShiftedOracle", data=str(logs), out=str(tmp_path / "shifted"), stride=10,
+                                                workers=0), progress=False)["summary"]
+    assert shifted["ade_m"] == pytest.approx(1.5, abs=1e-5) and shifted["fde_m"] == pytest.approx(1.5, abs=1e-5)
+    assert shifted["expert_collision_rate"] == summary["expert_collision_rate"]

@@ -4,6 +4,13 @@ Each (route, repetition) is one task. A task's seed comes from the evaluation
 seed, the route's position in the suite and the repetition alone, so results do
 not depend on the number of workers or on the order tasks finish in.
 
+An agent with ``act_batch`` (a learned one: ``policies.teacher_agent.TeacherAgent``)
+drives several routes in lockstep in each worker, one env per route: every tick one
+forward pass for all of them (``agent.forward_batch`` routes at most; a finished
+route's slot takes the next task at once), so the model's arithmetic is shared
+instead of paid at batch 1 each tick. Its forward pass always runs at that batch
+size, so a route's record is the same whatever shares its pass.
+
 Every finished task is appended at once as one JSON line to ``records.jsonl`` in
 the output folder (flushed and fsynced): killed at any moment and started again
 with the same arguments, an evaluation keeps every finished route and runs only
@@ -21,6 +28,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import queue
 import shlex
 import time
 import traceback
@@ -33,6 +41,7 @@ from tqdm import tqdm
 
 from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.criteria.scoring import route_score_record, summarize
+from cat_gym.files import atomic_write_json
 
 RECORDS = "records.jsonl"
 RESULTS = "results.json"
@@ -66,75 +75,116 @@ def task_seed(seed: int, index: int, repetition: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index), int(repetition)]).generate_state(1)[0])
 
 
-def _make_agent(name: str, checkpoint: str | None, kwargs: dict):
-    from policies.agents import AGENTS, load_agent
-
-    kw = dict(kwargs)
-    if checkpoint is not None:
-        kw["checkpoint"] = checkpoint
-    if name in AGENTS:
-        return load_agent(name, **kw)
-    if ":" in name:
-        import importlib
-
-        module, factory = name.split(":", 1)
-        return getattr(importlib.import_module(module), factory)(**kw)
-    return load_agent(name, **kw)  # raises with the valid names
-
-
 _ENV_CLASSES = {"none": "cat_gym.envs.urban:CatUrbanEnv", "teacher": "cat_gym.envs.teacher:CatUrbanTeacherEnv",
                 "student": "cat_gym.envs.student:CatUrbanStudentEnv", "both": "cat_gym.envs.student:CatUrbanBothEnv"}
 
 
+class _Drive:
+    """One route under way in a worker: its task, env, agent and trace."""
+
+    def __init__(self, spec: RouteSpec, repetition: int, seed: int, env, agent, trace):
+        self.spec, self.repetition, self.seed, self.env, self.agent, self.trace = spec, repetition, seed, env, agent, trace
+        self.t0 = time.perf_counter()
+        self.traced: list[dict] = []
+        self.obs = None
+
+
 class _Worker:
-    """Holds one agent and one env per (observation, traffic) for the tasks of a process."""
+    """Holds the agent and the envs of a process's drives (one env per lockstep slot and traffic)."""
 
     def __init__(self, agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool = False):
-        from cat_gym.benchmark.trace import InfractionTrace
+        from policies.agents import make_agent
 
-        self.agent = _make_agent(agent, checkpoint, agent_kwargs)
+        self.agent = make_agent(agent, checkpoint, agent_kwargs)
         self.envs: dict[tuple, Any] = {}
-        self.trace = InfractionTrace() if trace else None
+        self.trace = trace
+        self.slots = int(getattr(self.agent, "forward_batch", 1)) if hasattr(type(self.agent), "act_batch") else 1
 
-    def env_for(self, spec: RouteSpec):
+    def env_for(self, spec: RouteSpec, slot: int = 0):
         import importlib
 
         settings = dict(getattr(self.agent, "env_settings", {}) or {})
-        key = (self.agent.observation, spec.traffic, tuple(sorted(settings.items())))
+        key = (slot, self.agent.observation, spec.traffic, tuple(sorted(settings.items())))
         if key not in self.envs:
             module, cls = _ENV_CLASSES[self.agent.observation].split(":")
             self.envs[key] = getattr(importlib.import_module(module), cls)(traffic=spec.traffic, **settings)
         return self.envs[key]
 
-    def run(self, spec: RouteSpec, repetition: int, seed: int) -> dict:
-        t0 = time.perf_counter()
+    def start(self, spec: RouteSpec, repetition: int, seed: int, slot: int) -> _Drive | dict:
+        """A drive reset and ready for its first action, or its failure record."""
+        from cat_gym.benchmark.trace import InfractionTrace
+
         env = None
-        traced: list[dict] = []
         try:
-            env = self.env_for(spec)
+            env = self.env_for(spec, slot)
+            agent = self.agent.spawn() if self.slots > 1 else self.agent
+            drive = _Drive(spec, repetition, seed, env, agent, InfractionTrace() if self.trace else None)
             route = spec.build_route()
-            obs, info = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
-            self.agent.reset(env)
-            if self.trace is not None:
-                self.trace.reset()
-            record = None
-            while record is None:
-                action = self.agent.act(env, obs)
-                obs, _, terminated, truncated, info = env.step(action)
-                if self.trace is not None:
-                    traced += self.trace.after_step(env, action, getattr(self.agent, "info", None))
-                if terminated or truncated:
-                    record = info.get("score") or env.score_record("failed")
-            if self.trace is not None:
-                traced += self.trace.finish(env)
-            record = dict(record)
-        except Exception as exc:  # a crash of the agent or the simulator is that route's failure
-            record = _failed_record(spec, env, exc)
-        if self.trace is not None:
-            record["trace"] = traced
+            drive.obs, _ = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
+            agent.reset(env)
+            if drive.trace is not None:
+                drive.trace.reset()
+            return drive
+        except Exception as exc:
+            return self._finish(spec, repetition, seed, time.perf_counter(), _failed_record(spec, env, exc), [])
+
+    def _finish(self, spec: RouteSpec, repetition: int, seed: int, t0: float, record: dict, traced: list[dict] | None) -> dict:
+        record = dict(record)
+        if self.trace:
+            record["trace"] = traced or []
         record.update(route=spec.name, town=spec.town, weather=spec.weather, repetition=int(repetition), suite_index=spec.index, seed=int(seed))
         record["wall_s"] = round(time.perf_counter() - t0, 3)
         return record
+
+    def step(self, drives: list[_Drive]) -> list[tuple[_Drive, dict]]:
+        """One tick of every drive (one ``act_batch`` call when there are several); the
+        drives that ended, with their records."""
+        ended: list[tuple[_Drive, dict]] = []
+        try:
+            if self.slots > 1:
+                actions = type(self.agent).act_batch([d.agent for d in drives], [d.obs for d in drives])
+            else:
+                actions = [drives[0].agent.act(drives[0].env, drives[0].obs)]
+        except Exception as exc:  # the agent failed: every route of its pass fails
+            return [(d, self._finish(d.spec, d.repetition, d.seed, d.t0, _failed_record(d.spec, d.env, exc), d.traced)) for d in drives]
+        for drive, action in zip(drives, actions):
+            try:
+                drive.obs, _, terminated, truncated, info = drive.env.step(action)
+                if drive.trace is not None:
+                    drive.traced += drive.trace.after_step(drive.env, action, getattr(drive.agent, "info", None))
+                if terminated or truncated:
+                    record = info.get("score") or drive.env.score_record("failed")
+                    if drive.trace is not None:
+                        drive.traced += drive.trace.finish(drive.env)
+                    ended.append((drive, self._finish(drive.spec, drive.repetition, drive.seed, drive.t0, record, drive.traced)))
+            except Exception as exc:  # a crash of the simulator is that route's failure
+                ended.append((drive, self._finish(drive.spec, drive.repetition, drive.seed, drive.t0, _failed_record(drive.spec, drive.env, exc),
+                                                  drive.traced)))
+        return ended
+
+    def run_all(self, next_task, emit) -> None:
+        """Drive the tasks ``next_task()`` hands out (None: no more) in up to ``slots`` lockstep
+        slots, calling ``emit(record)`` as each route ends."""
+        drives: list[_Drive | None] = [None] * self.slots
+        more = True
+        while True:
+            for slot in range(self.slots):
+                while more and drives[slot] is None:
+                    task = next_task()
+                    if task is None:
+                        more = False
+                        break
+                    started = self.start(*task, slot=slot)
+                    if isinstance(started, dict):
+                        emit(started)
+                    else:
+                        drives[slot] = started
+            active = [d for d in drives if d is not None]
+            if not active:
+                return
+            for drive, record in self.step(active):
+                drives[drives.index(drive)] = None
+                emit(record)
 
 
 def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
@@ -151,19 +201,15 @@ def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
     return record
 
 
-_WORKER: _Worker | None = None
-
-
-def _init_worker(agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool = False) -> None:
-    global _WORKER
+def _worker_process(agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool, tasks, results) -> None:
+    """A worker process: drives tasks from the ``tasks`` queue, puts each record on ``results``, then None."""
     import cat_gym  # noqa: F401  (registers the ids in a fresh process)
 
-    _WORKER = _Worker(agent, checkpoint, agent_kwargs, trace)
-
-
-def _run_task(task: tuple[RouteSpec, int, int]) -> dict:
-    spec, repetition, seed = task
-    return _WORKER.run(spec, repetition, seed)
+    try:
+        worker = _Worker(agent, checkpoint, agent_kwargs, trace)
+        worker.run_all(tasks.get, results.put)
+    finally:
+        results.put(None)
 
 
 def _read_records(path: Path) -> dict[tuple[str, int], dict]:
@@ -183,20 +229,51 @@ def _read_records(path: Path) -> dict[tuple[str, int], dict]:
     return done
 
 
-def _atomic_write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+def file_sha256(path: str | os.PathLike) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
-def results_from_records(cfg: EvalConfig, records: list[dict]) -> dict:
+def git_commit() -> str | None:
+    """The commit of the cat-gym checkout this runs from (None outside a git checkout); ``+dirty`` with uncommitted changes."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "")
+
+
+def provenance(cfg: EvalConfig, checkpoint: str | None) -> dict:
+    """DESIGN section 11: the command, commit, version and date of an evaluation, and the checkpoint file it drove."""
+    import datetime
+
+    from cat_gym import __version__
+
+    out = {"command": eval_command(cfg), "commit": git_commit(), "cat_gym_version": __version__,
+           "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+    if checkpoint is not None:
+        out.update(checkpoint=Path(checkpoint).name, checkpoint_sha256=file_sha256(checkpoint))
+    return out
+
+
+def results_from_records(cfg: EvalConfig, records: list[dict], meta: dict | None = None) -> dict:
     ordered = sorted(records, key=lambda r: (r["repetition"], r.get("suite_index", 0), r["route"]))
     score_keys = ("route", "town", "weather", "repetition", "length_m", "driven_m", "outside_lane_pct", "rc", "is", "ds", "status", "infractions")
     routes = [{**{k: r[k] for k in score_keys}, **({"error": r["error"]} if "error" in r else {})} for r in ordered]
     return {"agent": cfg.agent, "suite": cfg.suite, "repetitions": cfg.repetitions, "seed": cfg.seed, "checkpoint": cfg.checkpoint,
             "routes": routes, "summary": summarize(routes) if routes else {},
             "wall_s": round(sum(r.get("wall_s", 0.0) for r in ordered), 1),
-            "agent_kwargs": cfg.agent_kwargs, "command": eval_command(cfg)}
+            "agent_kwargs": cfg.agent_kwargs, "command": eval_command(cfg), **(meta or {})}
 
 
 def eval_command(cfg: EvalConfig) -> str:
@@ -220,7 +297,11 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
         if bad:
             raise ValueError(f"route positions {bad} are outside suite {cfg.suite!r} (0..{len(specs) - 1})")
         specs = tuple(specs[i] for i in cfg.routes)
-    _make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs) if cfg.workers > 1 else None  # fail early on a bad name
+    from policies.agents import make_agent
+
+    agent = make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)  # a bad name or checkpoint fails here, not in every worker
+    checkpoint = getattr(agent, "checkpoint", None)
+    del agent
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / META
@@ -228,7 +309,10 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
         previous = json.loads(meta_path.read_text())
         if previous.get("identity") != cfg.identity():
             raise ValueError(f"{out} holds an evaluation with other settings ({previous.get('identity')}); use another --out folder")
-    _atomic_write_json(meta_path, {"identity": cfg.identity(), "config": asdict(cfg)})
+    previous_s = float(json.loads(meta_path.read_text()).get("elapsed_s", 0.0)) if meta_path.exists() else 0.0
+    meta = {"provenance": provenance(cfg, checkpoint), "elapsed_s": previous_s}
+    atomic_write_json(meta_path, {"identity": cfg.identity(), "config": asdict(cfg), "elapsed_s": previous_s})
+    started = time.perf_counter()
     records_path = out / RECORDS
     done = _read_records(records_path)
     wanted = [(spec, rep) for rep in range(cfg.repetitions) for spec in specs]
@@ -250,21 +334,49 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
             f.flush()
             os.fsync(f.fileno())
         records.append(record)
-        _atomic_write_json(out / RESULTS, results_from_records(cfg, records))
+        meta["elapsed_s"] = round(previous_s + time.perf_counter() - started, 1)
+        atomic_write_json(out / RESULTS, results_from_records(cfg, records, meta))
         bar.set_postfix_str(f"{record['route']} DS {record['ds']:.0f} {record['status']}")
         bar.update(1)
 
     if todo:
         if cfg.workers == 1:
-            _init_worker(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace)
-            for task in todo:
-                finish(_run_task(task))
+            pending = iter(todo)
+            _Worker(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace).run_all(lambda: next(pending, None), finish)
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init_worker, initargs=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace)) as pool:
-                for record in pool.imap_unordered(_run_task, todo):
-                    finish(record)
+            tasks, results = ctx.Queue(), ctx.Queue()
+            count = min(cfg.workers, len(todo))
+            for task in todo:
+                tasks.put(task)
+            for _ in range(count):
+                tasks.put(None)
+            processes = [ctx.Process(target=_worker_process, args=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace, tasks, results),
+                                     daemon=True) for _ in range(count)]
+            for process in processes:
+                process.start()
+            try:
+                running = count
+                while running:
+                    try:
+                        record = results.get(timeout=10.0)
+                    except queue.Empty:
+                        if not any(process.is_alive() for process in processes):
+                            raise RuntimeError(f"the evaluation's workers died with {len(wanted) - len(records)} route(s) unfinished: "
+                                               "run the same command again to resume") from None
+                        continue
+                    if record is None:
+                        running -= 1
+                    else:
+                        finish(record)
+            finally:
+                for process in processes:
+                    process.join(timeout=5)
+                    if process.is_alive():
+                        process.terminate()
     bar.close()
-    results = results_from_records(cfg, records)
-    _atomic_write_json(out / RESULTS, results)
+    meta["elapsed_s"] = round(previous_s + time.perf_counter() - started, 1)
+    atomic_write_json(meta_path, {"identity": cfg.identity(), "config": asdict(cfg), "elapsed_s": meta["elapsed_s"]})
+    results = results_from_records(cfg, records, meta)
+    atomic_write_json(out / RESULTS, results)
     return results

@@ -209,8 +209,8 @@ class OpenLoopConfig:
 
 def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, Any]:
     """ADE, FDE and collision rates of an agent on held-out logs; returns the results (also ``out/results.json``)."""
-    from cat_gym.benchmark.evaluate import _make_agent
-    from cat_gym.training.common import atomic_write_json
+    from cat_gym.files import atomic_write_json
+    from policies.agents import make_agent
 
     for key in ("stride", "batch_size"):
         value = getattr(cfg, key)
@@ -218,7 +218,7 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
             raise ValueError(f"{key} must be a positive integer, got {value!r}")
     if isinstance(cfg.workers, bool) or not isinstance(cfg.workers, int) or cfg.workers < 0:
         raise ValueError(f"workers must be an integer >= 0, got {cfg.workers!r}")
-    agent = _make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)
+    agent = make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)
     open_loop_capable = callable(getattr(agent, "predict_waypoints", None)) and callable(getattr(agent, "dataset_settings", None))
     if not open_loop_capable:
         raise ValueError(f"agent {cfg.agent!r} cannot be evaluated open loop: it has no predict_waypoints(batch) and dataset_settings()")

@@ -63,9 +63,9 @@ def log_name(spec: RouteSpec) -> str:
 
 class _Collector:
     def __init__(self, agent_name: str):
-        from cat_gym.benchmark.evaluate import _make_agent
+        from policies.agents import make_agent
 
-        self.agent = _make_agent(agent_name, None, {})
+        self.agent = make_agent(agent_name)
         if self.agent.observation != "none":
             raise ValueError(f"collect drives a privileged agent (observation 'none'); {agent_name!r} needs {self.agent.observation!r}")
         self.envs: dict = {}

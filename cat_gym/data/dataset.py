@@ -90,6 +90,9 @@ class SceneLogDataset(Dataset):
         weather_override: render every camera image in this weather instead of the
             logged one (augmentation); None keeps the logged weather of each tick.
         require_valid_waypoints: only ticks whose 2.5 s future is in the log.
+        in_memory: read every log whole into memory now (``SceneLog(in_memory=True)``):
+            random ticks cost no file reads, and DataLoader workers forked afterwards
+            share the arrays. For training on random ticks.
 
     A sample is a dict of tensors: the observation keys of the env (``bev`` uint8
     (C, H, W); ``rgb_*`` uint8 (3, H, W); ``goal`` float32 (2,); ``command`` int64 ();
@@ -111,7 +114,7 @@ class SceneLogDataset(Dataset):
     def __init__(self, paths_or_folder: str | os.PathLike | Iterable[str | os.PathLike], observation: str = "both", preset: str | None = "paper",
                  bev_size: int | None = None, pixels_per_meter: float | None = None, bev_channels: str = "full",
                  camera_size: tuple[int, int] | None = None, camera_rig: Mapping | None = None, weather_override: str | None = None,
-                 require_valid_waypoints: bool = False):
+                 require_valid_waypoints: bool = False, in_memory: bool = False):
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation={observation!r} is invalid: expected one of {OBSERVATIONS}")
         if preset is not None and preset not in PRESETS:
@@ -145,9 +148,14 @@ class SceneLogDataset(Dataset):
         self.renders_cameras = observation in ("student", "both")
 
         self.paths = log_paths(paths_or_folder)
+        self.in_memory = bool(in_memory)
+        self._held: dict[int, SceneLog] = {}
         ticks, towns, label_names = [], [], None
-        for path in self.paths:
-            with SceneLog(path) as log:
+        for k, path in enumerate(self.paths):
+            log = SceneLog(path, in_memory=self.in_memory)
+            if self.in_memory:
+                self._held[k] = log
+            with log:
                 usable = len(log) - int(np.ceil(WAYPOINT_COUNT * WAYPOINT_SPACING_TICKS)) if self.require_valid_waypoints else len(log)
                 ticks.append(max(usable, 0))
                 towns.append(log.town)
@@ -196,6 +204,8 @@ class SceneLogDataset(Dataset):
 
     def log(self, log_index: int) -> SceneLog:
         """The open ``SceneLog`` of file ``log_index`` in this process."""
+        if self.in_memory:
+            return self._held[log_index]
         if self._pid != os.getpid():  # forked into a DataLoader worker: do not share the parent's files
             self._init_process_state()
         log = self._logs.get(log_index)
@@ -325,39 +335,40 @@ class PoseAugmented(Dataset):
     ``yaw_deg`` (uniform), with labels that lead back onto the logged path, reaching it
     at waypoint ``lead_back`` (``SceneLogDataset.sample(pose_offset=...)``; ChauffeurNet's
     perturbations, LBC's BEV shifts). A standing ego is never displaced: it cannot move sideways.
+    A ``speed_dropout`` share of the samples read speed 0 (the labels keep the truth).
 
-    The draws come from a generator per process seeded from ``seed`` and torch's seed
-    of that process (a ``DataLoader`` worker's differs per worker and epoch-iterator).
+    An item is a position ``i`` or an ``(epoch, i)`` pair (``EpochSampler(tag_epoch=True)``):
+    its draws come from ``(seed, epoch, i)`` alone, so a sample looks the same whichever
+    process renders it and whether or not the run was resumed (a plain position is epoch 0).
     """
 
     def __init__(self, base: SceneLogDataset, indices: Sequence[int] | None = None, fraction: float = 0.5, lateral_m: float = 1.0,
-                 yaw_deg: float = 10.0, min_speed_mps: float = 1.0, seed: int = 0, lead_back: int | None = None):
+                 yaw_deg: float = 10.0, min_speed_mps: float = 1.0, seed: int = 0, lead_back: int | None = None, speed_dropout: float = 0.0):
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"fraction must be in [0, 1], got {fraction!r}")
+        if not 0.0 <= speed_dropout <= 1.0:
+            raise ValueError(f"speed_dropout must be in [0, 1], got {speed_dropout!r}")
         if lateral_m < 0 or yaw_deg < 0:
             raise ValueError(f"lateral_m and yaw_deg must be >= 0, got {lateral_m!r} and {yaw_deg!r}")
         self.base = base
         self.indices = np.arange(len(base)) if indices is None else np.asarray(indices, dtype=np.int64)
         self.fraction, self.lateral_m, self.yaw_rad = float(fraction), float(lateral_m), math.radians(float(yaw_deg))
         self.min_speed_mps, self.seed, self.lead_back = float(min_speed_mps), int(seed), lead_back
-        self._rng, self._rng_key = None, None
+        self.speed_dropout = float(speed_dropout)
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def _generator(self) -> np.random.Generator:
-        key = (os.getpid(), torch.initial_seed())
-        if self._rng is None or self._rng_key != key:
-            self._rng, self._rng_key = np.random.default_rng([self.seed, key[1] % (2**63)]), key
-        return self._rng
-
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, item: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        epoch, index = (int(item[0]), int(item[1])) if isinstance(item, (tuple, list)) else (0, int(item))
         log_index, t = self.base.locate(int(self.indices[index]))
+        draw = np.random.default_rng([self.seed, epoch, index]).random(4)
         offset = None
         if self.fraction > 0.0:
-            rng = self._generator()
-            draw = rng.random(3)
             moving = float(self.base.log(log_index).speed(t)[0]) >= self.min_speed_mps
             if moving and draw[0] < self.fraction:
                 offset = (self.lateral_m * (2.0 * draw[1] - 1.0), self.yaw_rad * (2.0 * draw[2] - 1.0))
-        return self.base.to_tensors(self.base.sample(log_index, t, pose_offset=offset, lead_back=self.lead_back))
+        sample = self.base.sample(log_index, t, pose_offset=offset, lead_back=self.lead_back)
+        if draw[3] < self.speed_dropout:
+            sample["speed"] = np.zeros_like(sample["speed"])
+        return self.base.to_tensors(sample)

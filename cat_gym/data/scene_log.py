@@ -443,20 +443,26 @@ class SceneLog:
     """Reads a scene log (see the module docstring for the layout).
 
     The per-tick arrays are read into memory when the log opens; the actor arrays
-    are read from the file tick by tick (``snapshot``, ``history``). Tick ``t`` is
-    an index ``0 <= t < len(log)``.
+    are read from the file tick by tick (``snapshot``, ``history``), or, with
+    ``in_memory``, whole when it opens, and the file is closed at once: random ticks
+    then cost array slices instead of HDF5 reads (about 0.1 ms each, several per tick),
+    for about 4 times the log's size on disk in memory. Tick ``t`` is an index
+    ``0 <= t < len(log)``.
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, in_memory: bool = False):
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"no scene log at {self.path}")
+        self.in_memory = bool(in_memory)
         self._file = h5py.File(self.path, "r", rdcc_nbytes=READ_CHUNK_CACHE_BYTES)
         try:
             self._load()
         except BaseException:
             self._file.close()
             raise
+        if self.in_memory:
+            self._file.close()
 
     def _load(self) -> None:
         f = self._file
@@ -474,7 +480,7 @@ class SceneLog:
         self._ticks = {name: ticks[name][()] for name in ticks}
         self._snapshot_cache: OrderedDict[int, Snapshot] = OrderedDict()
         self._labels = {name: f["labels"][name][()] for name in f["labels"]}
-        self._actors = {name: f[group][column] for name, (group, column) in _ACTOR_FIELDS.items()}
+        self._actors = {name: (f[group][column][()] if self.in_memory else f[group][column]) for name, (group, column) in _ACTOR_FIELDS.items()}
         self._blocks = {name: f[group][f"{column}_block"][()] for name, (group, column) in _ACTOR_FIELDS.items()}
         self._block_offsets = {name: f[group][f"{column}_offset"][()] for name, (group, column) in _ACTOR_FIELDS.items()}
         self.ego: np.ndarray = self._ticks["ego"]
@@ -482,7 +488,8 @@ class SceneLog:
 
     # -- file -------------------------------------------------------------------------------
     def close(self) -> None:
-        self._file.close()
+        if not self.in_memory:
+            self._file.close()
 
     def __enter__(self) -> Self:
         return self

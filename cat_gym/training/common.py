@@ -29,6 +29,8 @@ import numpy as np
 import torch
 from torch.utils.data import Sampler
 
+from cat_gym.files import atomic_write_json  # noqa: F401  (the trainers' JSON files)
+
 CHECKPOINT_FORMAT = "cat-gym checkpoint"
 CHECKPOINT_VERSION = 1
 LAST = "last.pt"
@@ -61,13 +63,6 @@ def atomic_torch_save(obj: Mapping[str, Any], path: str | os.PathLike) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return path
-
-
-def atomic_write_json(path: str | os.PathLike, data: Any) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
 
 
 def make_checkpoint(kind: str, model: torch.nn.Module, model_config: Mapping[str, Any], **fields: Any) -> dict[str, Any]:
@@ -120,9 +115,12 @@ class EpochSampler(Sampler[int]):
     draws that many without replacement when the dataset is large enough (with
     replacement otherwise), so an epoch has a fixed cost whatever the data size.
     Call ``set_epoch`` before iterating; a resumed run draws the same epochs again.
+    With ``tag_epoch`` it yields ``(epoch, index)`` pairs, so that a dataset can draw its
+    augmentations from (seed, epoch, index) whatever process renders the sample
+    (``cat_gym.data.dataset.PoseAugmented``).
     """
 
-    def __init__(self, size: int, num_samples: int | None = None, seed: int = 0, chunk: int = 1, group: int = 32):
+    def __init__(self, size: int, num_samples: int | None = None, seed: int = 0, chunk: int = 1, group: int = 32, tag_epoch: bool = False):
         if size < 1:
             raise ValueError("the dataset is empty: no sample to draw")
         if num_samples is not None and (isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1):
@@ -132,6 +130,7 @@ class EpochSampler(Sampler[int]):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.size, self.num_samples, self.seed, self.epoch = int(size), num_samples, int(seed), 0
         self.chunk, self.group = int(chunk), int(group)
+        self.tag_epoch = bool(tag_epoch)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -139,14 +138,16 @@ class EpochSampler(Sampler[int]):
     def __len__(self) -> int:
         return self.size if self.num_samples is None else self.num_samples
 
-    def __iter__(self) -> Iterator[int]:
+    def __iter__(self) -> Iterator[int] | Iterator[tuple[int, int]]:
         rng = np.random.default_rng([self.seed, self.epoch])
         if self.chunk > 1:
-            return iter(self._chunked(rng).tolist())
-        if self.num_samples is None:
+            order = self._chunked(rng)
+        elif self.num_samples is None:
             order = rng.permutation(self.size)
         else:
             order = rng.choice(self.size, size=self.num_samples, replace=self.num_samples > self.size)
+        if self.tag_epoch:
+            return ((self.epoch, i) for i in order.tolist())
         return iter(order.tolist())
 
     def _chunked(self, rng: np.random.Generator) -> np.ndarray:

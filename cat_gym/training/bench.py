@@ -1,0 +1,173 @@
+"""``cat-gym bench --train KIND``: learning throughput of a trainer on this machine (DESIGN section 10).
+
+Measured in one run, with the trainer's own task (data pipeline, model, loss, optimiser):
+
+* ``samples_per_s``: end to end, the training loop of ``Trainer`` (DataLoader workers
+  rendering observations from scene logs held in memory, forward, backward, Adam);
+* ``data_fraction``: the share of that wall time spent waiting for a batch;
+* ``model_samples_per_s``: forward, backward and Adam on batches already in memory
+  (the model's ceiling on this machine, at the run's threads);
+* ``gflop_per_sample``: the forward pass's floating-point operations per sample
+  (``torch.utils.flop_counter``: matrix products and convolutions);
+* ``reference``: the same model-only figure and GFLOP of a reference model in the
+  same run (for the teacher: the ``cpu`` teacher of before the trainer, a 7x7 stem,
+  ResNet-18 stages and wider GRU heads), so a speed-up is read on one machine.
+
+Without ``data`` it drives the expert over a few ``train`` routes into
+``runs/bench_data/`` first (kept for the next run).
+"""
+
+from __future__ import annotations
+
+import shlex
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from cat_gym.files import atomic_write_json
+
+BENCH_DATA = "runs/bench_data"
+BENCH_ROUTES = list(range(0, 400, 50))
+"""Train-suite routes of the bench's own scene logs: one in each of the eight towns."""
+REFERENCE_TEACHER = {"stem": "conv7", "depth": "resnet18", "hidden_dim": 128, "refine_iterations": 3}
+"""The ``cpu`` teacher's model settings before the trainer was rebuilt: the bench's reference."""
+
+
+@dataclass
+class TrainBenchConfig:
+    kind: str = "teacher"
+    data: str | None = None
+    """Scene logs to read (None: the bench's own, ``BENCH_DATA``)."""
+    preset: str = "cpu"
+    batches: int = 30
+    """Timed batches of each measurement (after 3 untimed ones)."""
+    batch_size: int | None = None
+    threads: int | None = None
+    workers: int | None = None
+    precision: str | None = None
+    out: str | None = None
+
+
+def _bench_logs(progress: bool) -> str:
+    from cat_gym.data.collect import CollectConfig, collect
+
+    collect(CollectConfig(suite="train", routes=BENCH_ROUTES, out=BENCH_DATA, workers=2), progress=progress)
+    return BENCH_DATA
+
+
+def forward_gflop(model: torch.nn.Module, batch: dict[str, torch.Tensor], forward) -> float:
+    """GFLOP per sample of ``forward(model, batch)`` (matrix products and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        forward(model, batch)
+    return counter.get_total_flops() / 1e9 / int(batch["command"].shape[0])
+
+
+def model_throughput(task, model: torch.nn.Module, batches: list[dict[str, torch.Tensor]], optimizer, autocast) -> float:
+    """Samples/s of forward, backward and the optimiser step on ``batches`` already in memory."""
+    def step(batch):
+        with autocast():
+            losses = task.loss(model, batch, 0)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+
+    model.train()
+    for batch in batches[:3]:
+        step(batch)
+    t0 = time.perf_counter()
+    count = 0
+    for batch in batches[3:]:
+        step(batch)
+        count += int(batch["command"].shape[0])
+    return count / max(time.perf_counter() - t0, 1e-9)
+
+
+def bench_command(cfg: TrainBenchConfig) -> str:
+    parts = [f"cat-gym bench --train {cfg.kind} --preset {cfg.preset} --batches {cfg.batches}"]
+    for name in ("data", "batch_size", "threads", "workers", "precision", "out"):
+        value = getattr(cfg, name)
+        if value is not None:
+            parts.append(f"--{name.replace('_', '-')} {shlex.quote(str(value))}")
+    return " ".join(parts)
+
+
+def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, Any]:
+    """Measure (see the module docstring); writes ``cfg.out`` as JSON when given."""
+    if cfg.kind != "teacher":
+        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher")
+    from cat_gym.training.common import EpochSampler, set_threads
+    from cat_gym.training.teacher import TeacherTask, TeacherTrainConfig
+    from cat_gym.training.trainer import Trainer, batch_sampler_loader
+
+    data = cfg.data or _bench_logs(progress)
+    overrides = {k: getattr(cfg, k) for k in ("batch_size", "threads", "workers", "precision") if getattr(cfg, k) is not None}
+    train_cfg = TeacherTrainConfig(data=data, out="runs/bench_train", preset=cfg.preset, val_fraction=0.1, **overrides).resolved()
+    task = TeacherTask(train_cfg)
+    set_threads(train_cfg.threads)
+    threads = torch.get_num_threads()
+    autocast = Trainer(task, progress=False)._autocast
+    train_set, _, _ = task.datasets()
+    needed = (cfg.batches + 3) * train_cfg.batch_size
+    sampler = EpochSampler(len(train_set), needed, train_cfg.seed, chunk=train_cfg.sample_chunk, tag_epoch=True)
+    loader = batch_sampler_loader(train_set, train_cfg.batch_size, train_cfg.workers, sampler)
+
+    torch.manual_seed(0)
+    model = task.build_model()
+    optimizer = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    # end to end: the trainer's loop over the DataLoader
+    kept: list[dict[str, torch.Tensor]] = []
+    wait_s, count, t0 = 0.0, 0, None
+    t_wait = time.perf_counter()
+    for k, batch in enumerate(loader):
+        if k == 3:
+            t0, wait_s, count = time.perf_counter(), 0.0, 0
+            t_wait = t0
+        wait_s += time.perf_counter() - t_wait
+        with autocast():
+            losses = task.loss(model, batch, 0)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+        if len(kept) < 13:
+            kept.append(batch)
+        count += int(batch["command"].shape[0])
+        t_wait = time.perf_counter()
+    wall = time.perf_counter() - t0
+    del loader
+    result: dict[str, Any] = {"kind": cfg.kind, "preset": cfg.preset, "threads": threads, "workers": train_cfg.workers,
+                              "batch_size": train_cfg.batch_size, "precision": train_cfg.precision, "batches": cfg.batches,
+                              "samples_per_s": round(count / wall, 1), "data_fraction": round(wait_s / wall, 3)}
+    result["model_samples_per_s"] = round(model_throughput(task, model, kept, optimizer, autocast), 1)
+    result["gflop_per_sample"] = round(forward_gflop(model, kept[0], task._forward), 4)
+    result["parameters"] = sum(p.numel() for p in model.parameters())
+    # the reference model, same batches, same threads and precision
+    from policies.teacher import Teacher, TeacherConfig
+
+    reference_cfg = TeacherConfig.from_preset(cfg.preset, train_cfg.bev_channels, **REFERENCE_TEACHER)
+    torch.manual_seed(0)
+    reference = Teacher(reference_cfg)
+    reference_optimizer = torch.optim.Adam(reference.parameters(), lr=train_cfg.lr)
+    result["reference"] = {"model": REFERENCE_TEACHER,
+                           "model_samples_per_s": round(model_throughput(task, reference, kept, reference_optimizer, autocast), 1),
+                           "gflop_per_sample": round(forward_gflop(reference, kept[0], task._forward), 4),
+                           "parameters": sum(p.numel() for p in reference.parameters())}
+    result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)
+    result["command"] = bench_command(cfg)
+    task.close()
+    if progress:
+        print(f"cat-gym bench --train {cfg.kind} ({cfg.preset}, {threads} thread(s), {train_cfg.workers} worker(s), batch "
+              f"{train_cfg.batch_size}, {train_cfg.precision}): {result['samples_per_s']:.0f} samples/s end to end "
+              f"(data {100 * result['data_fraction']:.0f} % of the time), model alone {result['model_samples_per_s']:.0f} samples/s, "
+              f"{result['gflop_per_sample']:.3f} GFLOP/sample forward; reference model {result['reference']['model_samples_per_s']:.0f} "
+              f"samples/s, {result['reference']['gflop_per_sample']:.3f} GFLOP/sample")
+    if cfg.out:
+        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(cfg.out, result)
+    return result
+
