@@ -127,7 +127,7 @@ class TeacherAgent:
     observation = "teacher"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
-                 brake_threshold: float | None = 0.5, forward_batch: int = 8):
+                 brake_threshold: float | None = 0.5, forward_batch: int = 16):
         from cat_gym.training.common import set_threads
 
         path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
@@ -256,7 +256,7 @@ class TeacherRulesAgent(TeacherAgent):
     name = "teacher_rules"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
-                 brake_threshold: float | None = 0.5, forward_batch: int = 8, guard: bool | Mapping[str, Any] | None = True,
+                 brake_threshold: float | None = 0.5, forward_batch: int = 16, guard: bool | Mapping[str, Any] | None = True,
                  route_keeper: bool | Mapping[str, Any] | None = True, guard_pauses: Sequence[str] = ("red_light", "pedestrian_beside")):
         from policies.bev_guard import GUARD_REASONS
 

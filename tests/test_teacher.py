@@ -651,3 +651,31 @@ def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path)
                                                 workers=0), progress=False)["summary"]
     assert shifted["ade_m"] == pytest.approx(1.5, abs=1e-5) and shifted["fde_m"] == pytest.approx(1.5, abs=1e-5)
     assert shifted["expert_collision_rate"] == summary["expert_collision_rate"]
+
+
+def test_the_training_bench_reports_the_contracts_figures(logs, tmp_path):
+    from cat_gym.training.bench import TrainBenchConfig, run_train_bench
+
+    out = tmp_path / "bench.json"
+    result = run_train_bench(TrainBenchConfig(data=str(logs), batches=2, batch_size=8, workers=0, precision="fp32", out=str(out)), progress=False)
+    assert json.loads(out.read_text()) == result
+    assert {"kind", "preset", "threads", "batch_size", "samples_per_s", "model_samples_per_s", "data_fraction", "gflop_per_sample",
+            "command"} <= set(result)
+    assert result["kind"] == "teacher" and result["batch_size"] == 8 and 0.0 <= result["data_fraction"] < 1.0
+    assert result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
+    # the forward arithmetic of the cpu teacher, and of the reference model measured beside it
+    assert 0.02 < result["gflop_per_sample"] < 0.04 and result["reference"]["gflop_per_sample"] > 3 * result["gflop_per_sample"]
+    assert result["command"].startswith("cat-gym bench --train teacher --preset cpu")
+
+
+def test_the_shipped_checkpoint_loads_and_drives_quick_routes_above_its_floor(tmp_path):
+    """policies/checkpoints/teacher_cpu_full.pt (results/teacher_cpu_full.md), the model alone: on quick routes 0 and 3
+    (repetition 0, seed 0) it completes both with DS 80 or more on average (it scored 100 on each when shipped)."""
+    from policies.teacher_agent import SHIPPED_CHECKPOINT
+
+    ckpt = torch.load(SHIPPED_CHECKPOINT, weights_only=True)
+    assert ckpt["kind"] == "teacher" and ckpt["command"].startswith("cat-gym train teacher")
+    results = evaluate(EvalConfig(agent="teacher", suite="quick", routes=[0, 3], out=str(tmp_path / "ev")), progress=False)
+    assert [r["status"] for r in results["routes"]] == ["completed", "completed"]
+    assert results["summary"]["ds_mean"] >= 80.0, results["summary"]
+    assert results["provenance"]["checkpoint"] == "teacher_cpu_full.pt"
