@@ -76,7 +76,7 @@ class TrainConfig:
     lr_step_epochs: int | None = None
     """The learning rate is multiplied by lr_gamma every this many epochs (None: the preset's)."""
     lr_gamma: float = 0.5
-    """That factor."""
+    """Factor the learning rate is multiplied by every lr_step_epochs epochs."""
     samples_per_epoch: int | None = None
     """Random samples per epoch (None: the preset's; 0: every training sample once)."""
     val_samples: int | None = None
