@@ -13,8 +13,8 @@ until the pixels leave the corridor (the pedestrian walks on or turns back, the 
 changes). A hold restarts the creep rule's 20 s wait. (A variant that kept the time
 stood, creeping as soon as the way cleared, was tried on one route where pedestrians
 crossed in front again and again, and did worse there; it was not kept for pedestrians
-ahead. The agent's ``guard_pauses`` make it so for red lines since 2026-12-17 and for
-pedestrians beside the ego since 2026-12-19.)
+ahead; ``TeacherRulesAgent``'s ``guard_pauses`` make it so by default for red lines and
+for pedestrians beside the ego.)
 
 Corridor: the BEV pixels whose centres lie within ``half_width_m`` of the planned path
 (the ego centre, then the plan's waypoints, extended straight), at path arcs from
@@ -89,8 +89,8 @@ class PedestrianZone:
 
 PEDESTRIAN_ZONE = PedestrianZone()
 """Default zone for pedestrians beside the ego (``pedestrian_beside``;
-``"pedestrians_beside"`` in ``TeacherRulesAgent``'s guard; watched by the default guard since
-2026-12-19, whose stop for it is a pause)."""
+``"pedestrians_beside"`` in ``TeacherRulesAgent``'s guard; watched by the default guard,
+whose stop for it is a pause)."""
 
 
 def route_channel(bev_channels: str) -> int | None:
@@ -170,7 +170,7 @@ MAX_GUARD_SPEED_MPS = 12.0
 controller's limit is 35 km/h, 9.7 m/s)."""
 VEHICLE_AHEAD_CORRIDOR = Corridor(ahead_m=1.0, half_width_m=0.5 * EGO_WIDTH_M + 0.2, decel_mps2=3.0)
 """Default corridor for vehicles ahead of the ego (``vehicles_ahead``, watched by
-``TeacherAgent(guard=True)`` since 2026-12-17): 1 m
+``TeacherRulesAgent(guard=True)``): 1 m
 plus the distance to stop at 3 m/s^2 beyond the bumper, the ego's width and 0.2 m either
 side, at any speed but not while creeping (the creep rule must still be able to free a
 deadlock: a plain brake lets the time stood count). A hit is a plain brake, not a hold.

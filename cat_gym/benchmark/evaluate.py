@@ -90,12 +90,10 @@ class _Drive:
 
 
 class _Worker:
-    """Holds the agent and the envs of a process's drives (one env per lockstep slot and traffic)."""
+    """Holds an agent and the envs of a process's drives (one env per lockstep slot and traffic)."""
 
-    def __init__(self, agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool = False):
-        from policies.agents import make_agent
-
-        self.agent = make_agent(agent, checkpoint, agent_kwargs)
+    def __init__(self, agent, trace: bool = False):
+        self.agent = agent
         self.envs: dict[tuple, Any] = {}
         self.trace = trace
         self.slots = int(getattr(self.agent, "forward_batch", 1)) if hasattr(type(self.agent), "act_batch") else 1
@@ -204,9 +202,10 @@ def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
 def _worker_process(agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool, tasks, results) -> None:
     """A worker process: drives tasks from the ``tasks`` queue, puts each record on ``results``, then None."""
     import cat_gym  # noqa: F401  (registers the ids in a fresh process)
+    from policies.agents import make_agent
 
     try:
-        worker = _Worker(agent, checkpoint, agent_kwargs, trace)
+        worker = _Worker(make_agent(agent, checkpoint, agent_kwargs), trace)
         worker.run_all(tasks.get, results.put)
     finally:
         results.put(None)
@@ -301,7 +300,6 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
 
     agent = make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)  # a bad name or checkpoint fails here, not in every worker
     checkpoint = getattr(agent, "checkpoint", None)
-    del agent
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / META
@@ -342,7 +340,7 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
     if todo:
         if cfg.workers == 1:
             pending = iter(todo)
-            _Worker(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace).run_all(lambda: next(pending, None), finish)
+            _Worker(agent, cfg.trace).run_all(lambda: next(pending, None), finish)
         else:
             ctx = multiprocessing.get_context("spawn")
             tasks, results = ctx.Queue(), ctx.Queue()

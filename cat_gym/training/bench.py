@@ -68,22 +68,15 @@ def forward_gflop(model: torch.nn.Module, batch: dict[str, torch.Tensor], forwar
     return counter.get_total_flops() / 1e9 / int(batch["command"].shape[0])
 
 
-def model_throughput(task, model: torch.nn.Module, batches: list[dict[str, torch.Tensor]], optimizer, autocast) -> float:
-    """Samples/s of forward, backward and the optimiser step on ``batches`` already in memory."""
-    def step(batch):
-        with autocast():
-            losses = task.loss(model, batch, 0)
-        optimizer.zero_grad(set_to_none=True)
-        losses["total"].backward()
-        optimizer.step()
-
+def model_throughput(trainer, model: torch.nn.Module, batches: list[dict[str, torch.Tensor]], optimizer) -> float:
+    """Samples/s of ``trainer.train_step`` (forward, backward, optimiser) on ``batches`` already in memory."""
     model.train()
     for batch in batches[:3]:
-        step(batch)
+        trainer.train_step(model, optimizer, batch, 0)
     t0 = time.perf_counter()
     count = 0
     for batch in batches[3:]:
-        step(batch)
+        trainer.train_step(model, optimizer, batch, 0)
         count += int(batch["command"].shape[0])
     return count / max(time.perf_counter() - t0, 1e-9)
 
@@ -111,7 +104,7 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     task = TeacherTask(train_cfg)
     set_threads(train_cfg.threads)
     threads = torch.get_num_threads()
-    autocast = Trainer(task, progress=False)._autocast
+    trainer = Trainer(task, progress=False)
     train_set, _, _ = task.datasets()
     needed = (cfg.batches + 3) * train_cfg.batch_size
     sampler = EpochSampler(len(train_set), needed, train_cfg.seed, chunk=train_cfg.sample_chunk, tag_epoch=True)
@@ -129,11 +122,7 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
             t0, wait_s, count = time.perf_counter(), 0.0, 0
             t_wait = t0
         wait_s += time.perf_counter() - t_wait
-        with autocast():
-            losses = task.loss(model, batch, 0)
-        optimizer.zero_grad(set_to_none=True)
-        losses["total"].backward()
-        optimizer.step()
+        trainer.train_step(model, optimizer, batch, 0)
         if len(kept) < 13:
             kept.append(batch)
         count += int(batch["command"].shape[0])
@@ -143,8 +132,8 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     result: dict[str, Any] = {"kind": cfg.kind, "preset": cfg.preset, "threads": threads, "workers": train_cfg.workers,
                               "batch_size": train_cfg.batch_size, "precision": train_cfg.precision, "batches": cfg.batches,
                               "samples_per_s": round(count / wall, 1), "data_fraction": round(wait_s / wall, 3)}
-    result["model_samples_per_s"] = round(model_throughput(task, model, kept, optimizer, autocast), 1)
-    result["gflop_per_sample"] = round(forward_gflop(model, kept[0], task._forward), 4)
+    result["model_samples_per_s"] = round(model_throughput(trainer, model, kept, optimizer), 1)
+    result["gflop_per_sample"] = round(forward_gflop(model, kept[0], task.forward), 4)
     result["parameters"] = sum(p.numel() for p in model.parameters())
     # the reference model, same batches, same threads and precision
     from policies.teacher import Teacher, TeacherConfig
@@ -154,8 +143,8 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     reference = Teacher(reference_cfg)
     reference_optimizer = torch.optim.Adam(reference.parameters(), lr=train_cfg.lr)
     result["reference"] = {"model": REFERENCE_TEACHER,
-                           "model_samples_per_s": round(model_throughput(task, reference, kept, reference_optimizer, autocast), 1),
-                           "gflop_per_sample": round(forward_gflop(reference, kept[0], task._forward), 4),
+                           "model_samples_per_s": round(model_throughput(trainer, reference, kept, reference_optimizer), 1),
+                           "gflop_per_sample": round(forward_gflop(reference, kept[0], task.forward), 4),
                            "parameters": sum(p.numel() for p in reference.parameters())}
     result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)
     result["command"] = bench_command(cfg)

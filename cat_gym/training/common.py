@@ -29,8 +29,6 @@ import numpy as np
 import torch
 from torch.utils.data import Sampler
 
-from cat_gym.files import atomic_write_json  # noqa: F401  (the trainers' JSON files)
-
 CHECKPOINT_FORMAT = "cat-gym checkpoint"
 CHECKPOINT_VERSION = 1
 LAST = "last.pt"

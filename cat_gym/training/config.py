@@ -8,6 +8,9 @@ given keep the dataclass default), and ``command_line`` writes the flags of the 
 that differ from a reference config, so a recorded command parses back to the same
 settings. The command line depends on this module and the trainers, never the reverse.
 
+``TrainConfig`` holds the settings every trainer shares (this module imports nothing
+heavy, so the command line builds its flags without loading torch).
+
 Field types understood: ``str``, ``int``, ``float``, ``bool`` (``--name`` / ``--no-name``),
 their ``X | None`` forms (``None`` is written as an absent flag), and
 ``dict | None`` (a JSON object).
@@ -24,8 +27,9 @@ import shlex
 import textwrap
 import typing
 from collections.abc import Iterable
+from dataclasses import asdict, dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 
 def flag_name(field: str) -> str:
@@ -116,3 +120,98 @@ def command_line(prefix: str, cfg: Any, reference: Any, always: Iterable[str] = 
         text = json.dumps(value) if isinstance(value, dict) else str(value)
         parts.append(f"{flag_name(name)} {shlex.quote(text)}")
     return " ".join(parts)
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass
+class TrainConfig:
+    """Settings every trainer shares; None takes the value of the agent's ``SCHEDULE_PRESETS[preset]``."""
+
+    data: str = "data/train"
+    """Folder (or file) of scene logs to train on."""
+    out: str = "runs/train"
+    """Run folder: best.pt, last.pt, tensorboard/, history.json, summary.json; rerun the same command to resume."""
+    preset: str = "cpu"
+    """Size preset of the model and schedule: paper or cpu."""
+    val_data: str | None = None
+    """Separate validation logs; None: hold out val_fraction of the routes of data."""
+    val_fraction: float = 0.1
+    """Share of the routes of data held out for validation (without val_data)."""
+    epochs: int | None = None
+    """Epochs (None: the preset's)."""
+    batch_size: int | None = None
+    """Samples per optimiser step (None: the preset's)."""
+    lr: float | None = None
+    """Adam's learning rate at the start (None: the preset's)."""
+    lr_step_epochs: int | None = None
+    """The learning rate is multiplied by lr_gamma every this many epochs (None: the preset's)."""
+    lr_gamma: float = 0.5
+    """Factor the learning rate is multiplied by every lr_step_epochs epochs."""
+    samples_per_epoch: int | None = None
+    """Random samples per epoch (None: the preset's; 0: every training sample once)."""
+    val_samples: int | None = None
+    """Validation samples, evenly spaced over the validation logs (None: the preset's; 0: all)."""
+    workers: int | None = None
+    """DataLoader worker processes rendering observations (None: the preset's; 0: in this process)."""
+    threads: int | None = None
+    """Torch threads of the training process (None: the preset's; 0: torch's default)."""
+    precision: str | None = None
+    """Arithmetic of the forward pass (None: the preset's): fp32, or bf16 (CPU autocast: matrix products and convolutions in
+    bfloat16; the losses in fp32)."""
+    seed: int = 0
+    """Seed of the model's initialisation, the split, the sampling and the augmentations."""
+    log_every: int = 20
+    """Optimiser steps between TensorBoard points."""
+    fresh: bool = False
+    """Start over even if out holds a run (its checkpoints are overwritten)."""
+
+    SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
+    """Per size preset, the values of the fields left None (each agent's config sets its own)."""
+    RUN_ONLY: ClassVar[tuple[str, ...]] = ("data", "out", "val_data", "epochs", "workers", "threads", "log_every", "fresh")
+    """Fields a resumed run may change: where things are, how long, how fast (data identity is checked by its hash)."""
+
+    def resolved(self):
+        """A copy with every None taken from the preset, checked (ValueError names the field)."""
+        if self.preset not in self.SCHEDULE_PRESETS:
+            raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(self.SCHEDULE_PRESETS)}")
+        values = asdict(self)
+        for key, value in self.SCHEDULE_PRESETS[self.preset].items():
+            if values.get(key) is None:
+                values[key] = value
+        cfg = dataclasses.replace(self, **values)
+        cfg.check()
+        return cfg
+
+    def check(self) -> None:
+        """Raise ValueError naming the first invalid setting (called on a resolved config)."""
+        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every"):
+            _positive_int(key, getattr(self, key))
+        for key in ("workers", "threads"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{key} must be an integer >= 0, got {value!r}")
+        for key in ("samples_per_epoch", "val_samples"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{key} must be an integer >= 0 (0: all), got {value!r}")
+        if isinstance(self.lr, bool) or not isinstance(self.lr, (int, float)) or not self.lr > 0:
+            raise ValueError(f"lr must be a number > 0, got {self.lr!r}")
+        if isinstance(self.lr_gamma, bool) or not isinstance(self.lr_gamma, (int, float)) or not 0.0 < self.lr_gamma <= 1.0:
+            raise ValueError(f"lr_gamma must be in (0, 1], got {self.lr_gamma!r}")
+        if not isinstance(self.val_fraction, (int, float)) or not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision={self.precision!r} is invalid: expected one of {PRECISIONS}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    def identity(self) -> dict[str, Any]:
+        """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self.RUN_ONLY}
+
+
+def _positive_int(key: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{key} must be a positive integer, got {value!r}")

@@ -21,17 +21,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-import torch
-from torch.utils.data import Subset
 
-from cat_gym.data.dataset import PoseAugmented, SceneLogDataset, log_paths, split_by_route
-from cat_gym.data.scene_log import WAYPOINT_COUNT
-from cat_gym.training.common import data_hash, evenly_spaced
-from cat_gym.training.config import command_line
-from cat_gym.training.trainer import Trainer, TrainConfig
+from cat_gym.training.config import TrainConfig, command_line
+
+if TYPE_CHECKING:  # torch and the data pipeline load when a run starts, not when the command line builds its flags
+    import torch
+
+    from cat_gym.data.dataset import SceneLogDataset
 
 KIND = "teacher"
 
@@ -83,6 +82,7 @@ class TeacherTrainConfig(TrainConfig):
 
     def check(self) -> None:
         super().check()
+        from cat_gym.data.scene_log import WAYPOINT_COUNT
         from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
 
         if self.bev_channels not in BEV_CHANNEL_PRESETS:
@@ -122,6 +122,8 @@ def model_config(cfg: TeacherTrainConfig):
 
 def split_logs(cfg: TrainConfig) -> tuple[list[Path], list[Path]]:
     """(training, validation) scene-log files of a config's ``data`` and ``val_data`` / ``val_fraction``."""
+    from cat_gym.data.dataset import log_paths, split_by_route
+
     if cfg.val_data is not None:
         return log_paths(cfg.data), log_paths(cfg.val_data)
     train, val = split_by_route(cfg.data, cfg.val_fraction, seed=cfg.seed)
@@ -171,6 +173,11 @@ class TeacherTask:
         return Teacher(self.model_cfg)
 
     def datasets(self):
+        from torch.utils.data import Subset
+
+        from cat_gym.data.dataset import PoseAugmented, SceneLogDataset
+        from cat_gym.training.common import data_hash, evenly_spaced
+
         cfg, model_cfg = self.cfg, self.model_cfg
         train_paths, val_paths = split_logs(cfg)
         dataset_kw = {**model_cfg.dataset_settings(), "require_valid_waypoints": True}
@@ -198,21 +205,24 @@ class TeacherTask:
                 "train_positions": len(train_data), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
         return train_data, val_set, data
 
-    def _forward(self, model, batch) -> dict[str, Any]:
+    def forward(self, model, batch) -> dict[str, Any]:
+        """The model's outputs on a batch, tensors in fp32 (under bf16 autocast the losses stay fp32)."""
+        import torch
+
         out = model(batch["bev"], batch["speed"], batch["goal"])
-        return {k: (v.float() if isinstance(v, torch.Tensor) else v) for k, v in out.items()}  # bf16 autocast: losses in fp32
+        return {k: (v.float() if isinstance(v, torch.Tensor) else v) for k, v in out.items()}
 
     def loss(self, model, batch, epoch: int) -> dict[str, torch.Tensor]:
         from policies.losses import teacher_bc_loss
 
-        return teacher_bc_loss(self._forward(model, batch), batch["waypoints"], batch["command"], target_speed=batch.get("target_speed"))
+        return teacher_bc_loss(self.forward(model, batch), batch["waypoints"], batch["command"], target_speed=batch.get("target_speed"))
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
         from cat_gym.benchmark.open_loop import displacement_errors
         from policies.losses import brake_labels, teacher_bc_loss
         from policies.teacher import select_command
 
-        out = self._forward(model, batch)
+        out = self.forward(model, batch)
         losses = teacher_bc_loss(out, batch["waypoints"], batch["command"], target_speed=batch.get("target_speed"))
         ade, fde = displacement_errors(select_command(out["waypoints"], batch["command"]), batch["waypoints"])
         n = int(batch["command"].shape[0])
@@ -241,4 +251,6 @@ class TeacherTask:
 
 def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) the teacher; returns the run summary (also ``<out>/summary.json``)."""
+    from cat_gym.training.trainer import Trainer
+
     return Trainer(TeacherTask(cfg), progress=progress).fit()

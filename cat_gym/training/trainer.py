@@ -24,126 +24,31 @@ docstring is its ``cat-gym train KIND`` flag's help, ``cat_gym.training.config``
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any, ClassVar, Protocol
+from typing import Any, Protocol
 
 import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
+from cat_gym.files import atomic_write_json
 from cat_gym.training.common import (
     BEST,
     LAST,
     EpochSampler,
     atomic_torch_save,
-    atomic_write_json,
     config_differences,
     load_checkpoint,
     make_checkpoint,
     set_threads,
     summary_writer,
 )
-
-PRECISIONS = ("fp32", "bf16")
-
-
-@dataclass
-class TrainConfig:
-    """Settings every trainer shares; None takes the value of the agent's ``SCHEDULE_PRESETS[preset]``."""
-
-    data: str = "data/train"
-    """Folder (or file) of scene logs to train on."""
-    out: str = "runs/train"
-    """Run folder: best.pt, last.pt, tensorboard/, history.json, summary.json; rerun the same command to resume."""
-    preset: str = "cpu"
-    """Size preset of the model and schedule: paper or cpu."""
-    val_data: str | None = None
-    """Separate validation logs; None: hold out val_fraction of the routes of data."""
-    val_fraction: float = 0.1
-    """Share of the routes of data held out for validation (without val_data)."""
-    epochs: int | None = None
-    """Epochs (None: the preset's)."""
-    batch_size: int | None = None
-    """Samples per optimiser step (None: the preset's)."""
-    lr: float | None = None
-    """Adam's learning rate at the start (None: the preset's)."""
-    lr_step_epochs: int | None = None
-    """The learning rate is multiplied by lr_gamma every this many epochs (None: the preset's)."""
-    lr_gamma: float = 0.5
-    """Factor the learning rate is multiplied by every lr_step_epochs epochs."""
-    samples_per_epoch: int | None = None
-    """Random samples per epoch (None: the preset's; 0: every training sample once)."""
-    val_samples: int | None = None
-    """Validation samples, evenly spaced over the validation logs (None: the preset's; 0: all)."""
-    workers: int | None = None
-    """DataLoader worker processes rendering observations (None: the preset's; 0: in this process)."""
-    threads: int | None = None
-    """Torch threads of the training process (None: the preset's; 0: torch's default)."""
-    precision: str | None = None
-    """Arithmetic of the forward pass (None: the preset's): fp32, or bf16 (CPU autocast: matrix products and convolutions in
-    bfloat16; the losses in fp32)."""
-    seed: int = 0
-    """Seed of the model's initialisation, the split, the sampling and the augmentations."""
-    log_every: int = 20
-    """Optimiser steps between TensorBoard points."""
-    fresh: bool = False
-    """Start over even if out holds a run (its checkpoints are overwritten)."""
-
-    SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
-    """Per size preset, the values of the fields left None (each agent's config sets its own)."""
-    RUN_ONLY: ClassVar[tuple[str, ...]] = ("data", "out", "val_data", "epochs", "workers", "threads", "log_every", "fresh")
-    """Fields a resumed run may change: where things are, how long, how fast (data identity is checked by its hash)."""
-
-    def resolved(self):
-        """A copy with every None taken from the preset, checked (ValueError names the field)."""
-        if self.preset not in self.SCHEDULE_PRESETS:
-            raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(self.SCHEDULE_PRESETS)}")
-        values = asdict(self)
-        for key, value in self.SCHEDULE_PRESETS[self.preset].items():
-            if values.get(key) is None:
-                values[key] = value
-        cfg = dataclasses.replace(self, **values)
-        cfg.check()
-        return cfg
-
-    def check(self) -> None:
-        """Raise ValueError naming the first invalid setting (called on a resolved config)."""
-        for key in ("epochs", "batch_size", "lr_step_epochs", "log_every"):
-            _positive_int(key, getattr(self, key))
-        for key in ("workers", "threads"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{key} must be an integer >= 0, got {value!r}")
-        for key in ("samples_per_epoch", "val_samples"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{key} must be an integer >= 0 (0: all), got {value!r}")
-        if isinstance(self.lr, bool) or not isinstance(self.lr, (int, float)) or not self.lr > 0:
-            raise ValueError(f"lr must be a number > 0, got {self.lr!r}")
-        if isinstance(self.lr_gamma, bool) or not isinstance(self.lr_gamma, (int, float)) or not 0.0 < self.lr_gamma <= 1.0:
-            raise ValueError(f"lr_gamma must be in (0, 1], got {self.lr_gamma!r}")
-        if not isinstance(self.val_fraction, (int, float)) or not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction!r}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision={self.precision!r} is invalid: expected one of {PRECISIONS}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-
-    def identity(self) -> dict[str, Any]:
-        """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self.RUN_ONLY}
-
-
-def _positive_int(key: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{key} must be a positive integer, got {value!r}")
-
+from cat_gym.training.config import TrainConfig
 
 class TrainingTask(Protocol):
     """What an agent's training gives the ``Trainer``.
@@ -228,6 +133,16 @@ class Trainer:
     def _autocast(self):
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
+    def train_step(self, model: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Mapping[str, torch.Tensor],
+                   epoch: int) -> dict[str, torch.Tensor]:
+        """One optimiser step on ``batch`` (the task's loss under the config's precision); returns the loss terms."""
+        with self._autocast():
+            losses = self.task.loss(model, batch, epoch)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        optimizer.step()
+        return losses
+
     def fit(self) -> dict[str, Any]:
         """Train (or resume); returns the run summary (also ``<out>/summary.json``)."""
         cfg, task = self.cfg, self.task
@@ -297,11 +212,7 @@ class Trainer:
         bar = tqdm(total=len(sampler), desc=f"{task.kind} epoch {epoch + 1}/{cfg.epochs}", unit="sample", disable=not self.progress, leave=False)
         for batch in loader:
             wait_s += time.perf_counter() - t_wait
-            with self._autocast():
-                losses = task.loss(model, batch, epoch)
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            optimizer.step()
+            losses = self.train_step(model, optimizer, batch, epoch)
             values = {key: losses[key].detach().item() for key in task.loss_names}
             if not math.isfinite(values["total"]):
                 raise FloatingPointError(f"the loss became {values['total']} at step {step + 1} (epoch {epoch + 1})")
