@@ -104,7 +104,8 @@ def _collect(args: argparse.Namespace) -> int:
     from cat_gym.data.collect import CollectConfig, collect
 
     summary = collect(CollectConfig(suite=args.suite, out=args.out, workers=args.workers, agent=args.agent, seed=args.seed,
-                                    weather_every=args.weather_every, routes=parse_routes(args.routes)))
+                                    weather_every=args.weather_every, routes=parse_routes(args.routes), label=args.label,
+                                    checkpoint=args.checkpoint, expert_share=args.expert_share, mix_every=args.mix_every))
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
     return 1 if summary["errors"] else 0
 
@@ -169,14 +170,20 @@ def build_parser() -> argparse.ArgumentParser:
         kind_parser = train_kinds.add_parser(kind, help=(config_cls.__doc__ or "").strip().splitlines()[0])
         add_config_flags(kind_parser, config_cls)
         kind_parser.set_defaults(func=_train)
-    co = sub.add_parser("collect", help="drive the expert over a suite and write scene logs (resumable)")
+    co = sub.add_parser("collect", help="drive the expert (or another agent, the expert labelling) over a suite and write scene logs (resumable)")
     co.add_argument("--suite", default="train")
     co.add_argument("--out", default="data/train", help="folder of the scene logs (one .h5 per route)")
     co.add_argument("--workers", type=int, default=max(1, min(2, _cpus())))
-    co.add_argument("--agent", default="expert", help="a privileged agent")
+    co.add_argument("--agent", default="expert", help="the driver: a privileged agent, or any agent with --label expert")
     co.add_argument("--seed", type=int, default=0)
     co.add_argument("--weather-every", type=int, default=20, help="ticks between weather changes (0: never)")
     co.add_argument("--routes", default=None, help="only these suite positions, e.g. 0:100")
+    co.add_argument("--label", default=None, choices=("expert",), help="expert: the agent drives and the expert labels every tick "
+                    "(its plan is the logs' waypoint label; DAgger)")
+    co.add_argument("--checkpoint", default=None, help="--label expert: the driving agent's checkpoint (default: the one it ships)")
+    co.add_argument("--expert-share", type=float, default=0.0, help="--label expert: probability that the expert's own action drives "
+                    "a segment of --mix-every ticks (decay it over DAgger iterations)")
+    co.add_argument("--mix-every", type=int, default=20, help="--label expert: ticks per segment of one driver")
     co.set_defaults(func=_collect)
     add_table_parser(sub)
     return parser

@@ -48,6 +48,7 @@ class ExpertPlan:
         self.expert = Expert()
         self.controller = WaypointController(**(controller or {}))
         self.info: dict = {}
+        self.expert_action: np.ndarray | None = None
 
     def reset(self, env=None) -> None:
         self.expert.reset(env)
@@ -56,9 +57,10 @@ class ExpertPlan:
 
     def plan(self, env, obs=None) -> tuple[np.ndarray, bool]:
         """(waypoints (10, 2) in the ego frame, brake) of the expert's decision this tick
-        (advances the expert's own state: call once per tick)."""
+        (advances the expert's own state: call once per tick). The expert's own action for
+        the tick is left in ``expert_action``."""
         u = env.unwrapped
-        self.expert.act(env, obs)
+        self.expert_action = self.expert.act(env, obs)
         target = float(self.expert.info["target_speed"])
         brake = target <= 0.0 and self.expert.info["hazard"] != "none"
         x, y, yaw, speed = (float(v) for v in u.world.ego[:4])

@@ -50,3 +50,54 @@ def test_a_killed_collection_leaves_no_half_file_and_resumes(tmp_path):
     assert subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True).returncode == 0
     assert len(list(tmp_path.glob("*.h5"))) == 4
     assert not list(tmp_path.glob("*.partial")), "a temporary file was left behind"
+
+
+def test_dagger_collection_logs_the_experts_plan_where_the_teacher_drove(tmp_path):
+    from cat_gym.data.dataset import SceneLogDataset
+    from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL
+
+    cfg = CollectConfig(suite="quick", routes=[0], out=str(tmp_path / "dagger"), workers=1, agent="teacher", label="expert",
+                        expert_share=0.5, mix_every=10)
+    summary = collect(cfg, progress=False)
+    assert summary["routes_written"] == 1 and not summary["errors"], summary
+    assert "--label expert --expert-share 0.5" in summary["command"]
+    path = tmp_path / "dagger" / "0000_Town02.h5"
+    with SceneLog(path) as log:
+        assert log.has_plan and log.meta["label"] == "expert" and log.meta["agent"] == "teacher"
+        n = len(log)
+        drove = np.array([log.labels(t)[DROVE_LABEL] for t in range(n - 1)])
+        assert set(np.unique(drove)) == {0.0, 1.0}, "both drivers should have driven segments"
+        assert (drove.reshape(-1)[: (n - 1) // 10 * 10].reshape(-1, 10).std(axis=1) == 0).all(), "a segment has one driver"
+        teacher_ticks = np.flatnonzero(drove == 0)
+        # where the teacher drove, the label is the expert's plan from that pose, not the path the teacher took
+        differs = 0
+        for t in teacher_ticks[teacher_ticks < n - 30][::5]:
+            plan = log.labels(t)[PLAN_LABEL]
+            assert np.isfinite(plan).all() and plan.shape == (10, 2)
+            np.testing.assert_allclose(log.waypoints(t), plan, atol=1e-4)
+            differs += np.abs(log.waypoints(t, own=True) - plan).max() > 0.5
+        assert differs > 0, "the expert's plan never differed from the teacher's own path"
+        assert log.valid_waypoints(n - 2) and not log.valid_waypoints(n - 1)
+        speed = np.array([log.labels(t)["target_speed"] for t in range(n - 1)])
+        assert np.isfinite(speed).all(), "the expert's target speed labels every tick"
+    # the dataset reads DAgger logs beside expert logs: the plan is the waypoint label, driver labels are no sample keys
+    collect(CollectConfig(suite="quick", routes=[1], out=str(tmp_path / "expert"), workers=1), progress=False)
+    ds = SceneLogDataset(f"{tmp_path / 'dagger'},{tmp_path / 'expert'}", observation="teacher", preset="cpu", require_valid_waypoints=True)
+    assert ds.label_names == ("target_speed",) and len(ds.paths) == 2
+    sample = ds[int(teacher_ticks[3])]
+    with SceneLog(path) as log:
+        np.testing.assert_allclose(sample["waypoints"].numpy(), log.labels(int(teacher_ticks[3]))[PLAN_LABEL], atol=1e-4)
+    assert PLAN_LABEL not in sample and DROVE_LABEL not in sample and "target_speed" in sample
+    assert len(ds) == (n - 1) + ds.ticks_per_log[1]
+
+
+def test_collect_refuses_a_learned_driver_without_the_expert_as_labeller(tmp_path):
+    import pytest
+
+    with pytest.raises(ValueError, match="label"):
+        collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path), workers=1, agent="teacher"), progress=False)
+    with pytest.raises(ValueError, match="expert_share"):
+        collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path), workers=1, agent="teacher", label="expert", expert_share=1.5),
+                progress=False)
+    with pytest.raises(ValueError, match="own logs"):
+        collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path), workers=1, label="expert"), progress=False)

@@ -367,6 +367,25 @@ def test_a_killed_and_resumed_run_reaches_the_parameters_of_an_uninterrupted_one
     assert [r["train_total"] for r in resumed["history"]] == [r["train_total"] for r in whole["history"]]
 
 
+def test_init_starts_a_run_from_another_runs_weights_and_refuses_another_model(logs, tmp_path):
+    from cat_gym.training.teacher import train_command
+
+    base = dict(data=str(logs), epochs=1, batch_size=16, samples_per_epoch=16, val_samples=16, workers=0, model=TINY, precision="fp32")
+    train_teacher(TeacherTrainConfig(out=str(tmp_path / "first"), **base), progress=False)
+    first = torch.load(tmp_path / "first" / "last.pt", weights_only=True)["model"]
+    tuned = TeacherTrainConfig(out=str(tmp_path / "tuned"), init=str(tmp_path / "first" / "last.pt"), **{**base, "lr": 1e-12})
+    assert "--init" in train_command(tuned)
+    train_teacher(tuned, progress=False)
+    after = torch.load(tmp_path / "tuned" / "last.pt", weights_only=True)["model"]
+    weights = [k for k in first if not any(part in k for part in ("running_", "num_batches_tracked"))]  # not the batch-norm statistics
+    assert len(weights) > 20
+    for key in weights:  # a learning rate of 1e-12 leaves the initial weights as they were
+        torch.testing.assert_close(after[key], first[key], rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="another teacher model"):
+        train_teacher(TeacherTrainConfig(out=str(tmp_path / "wide"), init=str(tmp_path / "first" / "last.pt"),
+                                         **{**base, "model": {**TINY, "base_width": 16}}), progress=False)
+
+
 def test_speed_dropout_hides_the_speed_from_the_share_it_drops(logs, tmp_path):
     def speed_weights(dropout: float) -> torch.Tensor:
         cfg = TeacherTrainConfig(data=str(logs), out=str(tmp_path / f"run{dropout}"), epochs=1, batch_size=16, samples_per_epoch=32,

@@ -75,8 +75,9 @@ def task_seed(seed: int, index: int, repetition: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index), int(repetition)]).generate_state(1)[0])
 
 
-_ENV_CLASSES = {"none": "cat_gym.envs.urban:CatUrbanEnv", "teacher": "cat_gym.envs.teacher:CatUrbanTeacherEnv",
-                "student": "cat_gym.envs.student:CatUrbanStudentEnv", "both": "cat_gym.envs.student:CatUrbanBothEnv"}
+ENV_CLASSES = {"none": "cat_gym.envs.urban:CatUrbanEnv", "teacher": "cat_gym.envs.teacher:CatUrbanTeacherEnv",
+               "student": "cat_gym.envs.student:CatUrbanStudentEnv", "both": "cat_gym.envs.student:CatUrbanBothEnv"}
+"""The env class an agent of each ``observation`` drives in (``module:class``)."""
 
 
 class _Drive:
@@ -104,7 +105,7 @@ class _Worker:
         settings = dict(getattr(self.agent, "env_settings", {}) or {})
         key = (slot, self.agent.observation, spec.traffic, tuple(sorted(settings.items())))
         if key not in self.envs:
-            module, cls = _ENV_CLASSES[self.agent.observation].split(":")
+            module, cls = ENV_CLASSES[self.agent.observation].split(":")
             self.envs[key] = getattr(importlib.import_module(module), cls)(traffic=spec.traffic, **settings)
         return self.envs[key]
 

@@ -1,5 +1,14 @@
 """``cat-gym collect``: drive the expert over a suite and write one scene log per route.
 
+With ``label="expert"`` another agent drives (a learned one, such as the teacher) and
+the expert labels every tick it visits (DAgger's aggregation, Ross et al. 2011): each
+tick the expert decides as if it drove (``policies.expert_plan.ExpertPlan``) and its plan
+is logged (``PLAN_LABEL``, the log's waypoint label, with its ``target_speed``); in
+segments of ``mix_every`` ticks the expert's own action is applied with probability
+``expert_share`` (drawn from the route's seed) and the agent's otherwise
+(``DROVE_LABEL`` says which). Decay ``expert_share`` from one DAgger iteration to the
+next.
+
 The weather changes every ``weather_every`` ticks (a name drawn from the route's
 seed), so one route's log shows several looks; the world and the BEV do not depend
 on it. Logs are named after the routes (``0123_Town05.h5``) and written atomically:
@@ -21,7 +30,7 @@ from tqdm import tqdm
 
 from cat_gym.benchmark.evaluate import task_seed
 from cat_gym.benchmark.suites import RouteSpec, get_suite
-from cat_gym.data.scene_log import SceneLogWriter
+from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL, SceneLogWriter
 from cat_gym.world.weather import WEATHER_NAMES
 
 
@@ -36,6 +45,30 @@ class CollectConfig:
     """Ticks between weather changes (0: the route's weather throughout)."""
     routes: list[int] | None = None
     """Only these suite positions (None: all)."""
+    label: str | None = None
+    """None: the agent's own decisions are the labels (a privileged agent); "expert": the agent drives and the expert
+    labels every tick (DAgger)."""
+    checkpoint: str | None = None
+    """The driving agent's checkpoint (learned agents; None: the one it ships)."""
+    expert_share: float = 0.0
+    """With label "expert": probability that the expert's own action drives a segment."""
+    mix_every: int = 20
+    """With label "expert": ticks per segment of one driver."""
+
+    def check(self) -> None:
+        """Raise ValueError naming the first invalid setting."""
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.label not in (None, "expert"):
+            raise ValueError(f"label={self.label!r} is invalid: expected None or 'expert'")
+        if self.label == "expert" and self.agent in ("expert", "expert_plan"):
+            raise ValueError("label='expert' relabels another agent's drives: the expert's own logs are collected without --label")
+        if self.label is None and (self.expert_share or self.checkpoint is not None):
+            raise ValueError("expert_share and checkpoint are for label='expert' (another agent drives, the expert labels)")
+        if isinstance(self.expert_share, bool) or not isinstance(self.expert_share, (int, float)) or not 0.0 <= self.expert_share <= 1.0:
+            raise ValueError(f"expert_share must be a probability in [0, 1], got {self.expert_share!r}")
+        if isinstance(self.mix_every, bool) or not isinstance(self.mix_every, int) or self.mix_every < 1:
+            raise ValueError(f"mix_every must be a positive integer, got {self.mix_every!r}")
 
 
 def command_line(cfg: CollectConfig) -> str:
@@ -43,6 +76,12 @@ def command_line(cfg: CollectConfig) -> str:
     text = f"cat-gym collect --suite {cfg.suite} --out {cfg.out} --workers {cfg.workers} --seed {cfg.seed}"
     if cfg.agent != "expert":
         text += f" --agent {cfg.agent}"
+    if cfg.label is not None:
+        text += f" --label {cfg.label} --expert-share {cfg.expert_share}"
+        if cfg.checkpoint is not None:
+            text += f" --checkpoint {cfg.checkpoint}"
+        if cfg.mix_every != CollectConfig.mix_every:
+            text += f" --mix-every {cfg.mix_every}"
     if cfg.weather_every != CollectConfig.weather_every:
         text += f" --weather-every {cfg.weather_every}"
     if cfg.routes is not None:
@@ -62,53 +101,90 @@ def log_name(spec: RouteSpec) -> str:
 
 
 class _Collector:
-    def __init__(self, agent_name: str):
+    def __init__(self, cfg: CollectConfig):
         from policies.agents import make_agent
 
-        self.agent = make_agent(agent_name)
-        if self.agent.observation != "none":
-            raise ValueError(f"collect drives a privileged agent (observation 'none'); {agent_name!r} needs {self.agent.observation!r}")
+        self.cfg = cfg
+        self.agent = make_agent(cfg.agent, cfg.checkpoint)
+        if hasattr(self.agent, "forward_batch"):  # one route at a time: forward passes at batch 1
+            self.agent.forward_batch = 1
+        self.labeller = None
+        if cfg.label == "expert":
+            from policies.expert_plan import ExpertPlan
+
+            self.labeller = ExpertPlan()
+        elif self.agent.observation != "none":
+            raise ValueError(f"collect drives a privileged agent (observation 'none') unless the expert labels its drives (label 'expert'); "
+                             f"{cfg.agent!r} needs {self.agent.observation!r}")
         self.envs: dict = {}
 
-    def run(self, spec: RouteSpec, out: str, seed: int, weather_every: int) -> dict:
-        from cat_gym.envs.urban import CatUrbanEnv
+    def env_for(self, spec: RouteSpec):
+        import importlib
 
-        t0 = time.perf_counter()
+        from cat_gym.benchmark.evaluate import ENV_CLASSES
+
         env = self.envs.get(spec.traffic)
         if env is None:
-            env = self.envs[spec.traffic] = CatUrbanEnv(traffic=spec.traffic)
+            module, cls = ENV_CLASSES[self.agent.observation].split(":")
+            settings = dict(getattr(self.agent, "env_settings", {}) or {})
+            env = self.envs[spec.traffic] = getattr(importlib.import_module(module), cls)(traffic=spec.traffic, **settings)
+        return env
+
+    def run(self, spec: RouteSpec, out: str, seed: int, weather_every: int) -> dict:
+        t0 = time.perf_counter()
+        env = self.env_for(spec)
         route = spec.build_route()
         rng = np.random.default_rng(seed)
-        env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
+        mix = np.random.default_rng([seed, 1])
+        obs, _ = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
         self.agent.reset(env)
+        if self.labeller is not None:
+            self.labeller.reset(env)
         path = Path(out) / log_name(spec)
-        meta = {"suite": spec.suite, "route": spec.name, "seed": seed, "agent": self.agent.name, "traffic": spec.traffic, "settings": env.settings.as_dict()}
+        meta = {"suite": spec.suite, "route": spec.name, "seed": seed, "agent": self.agent.name, "traffic": spec.traffic,
+                "settings": env.unwrapped.settings.as_dict()}
+        if self.labeller is not None:
+            meta.update(label="expert", expert_share=self.cfg.expert_share, mix_every=self.cfg.mix_every,
+                        checkpoint=getattr(self.agent, "checkpoint", None))
         info: dict = {}
+        ticks = expert_ticks = 0
+        expert_drives = False
         with SceneLogWriter(path, spec.town, route, meta=meta) as log:
-            log.append(env)
+            log.append(env.unwrapped)
             while True:
-                action = self.agent.act(env)
-                _, _, terminated, truncated, info = env.step(action)
-                info_labels = getattr(self.agent, "info", {}) or {}
-                labels = {"target_speed": float(info_labels.get("target_speed", np.nan))}
-                log.append(env, action, labels)
+                action = self.agent.act(env, obs)
+                if self.labeller is None:
+                    labels = {"target_speed": float((getattr(self.agent, "info", {}) or {}).get("target_speed", np.nan))}
+                else:
+                    if ticks % self.cfg.mix_every == 0:
+                        expert_drives = bool(mix.random() < self.cfg.expert_share)
+                    plan, _ = self.labeller.plan(env)
+                    labels = {"target_speed": float(self.labeller.info["target_speed"]), PLAN_LABEL: plan, DROVE_LABEL: float(expert_drives)}
+                    if expert_drives:
+                        action = self.labeller.expert_action
+                        expert_ticks += 1
+                obs, _, terminated, truncated, info = env.step(action)
+                ticks += 1
+                log.append(env.unwrapped, action, labels)
                 if terminated or truncated:
                     break
-                if weather_every and round(env.world.t / 0.1) % weather_every == 0:
-                    env.set_weather(WEATHER_NAMES[int(rng.integers(len(WEATHER_NAMES)))])
-        ticks = log.num_ticks
-        return {"route": spec.name, "file": path.name, "ticks": ticks, "bytes": path.stat().st_size, "seconds": time.perf_counter() - t0,
-                "ds": info.get("score", {}).get("ds"), "status": info.get("score", {}).get("status")}
+                if weather_every and round(env.unwrapped.world.t / 0.1) % weather_every == 0:
+                    env.unwrapped.set_weather(WEATHER_NAMES[int(rng.integers(len(WEATHER_NAMES)))])
+        record = {"route": spec.name, "file": path.name, "ticks": log.num_ticks, "bytes": path.stat().st_size, "seconds": time.perf_counter() - t0,
+                  "ds": info.get("score", {}).get("ds"), "status": info.get("score", {}).get("status")}
+        if self.labeller is not None:
+            record["expert_share"] = round(expert_ticks / max(ticks, 1), 3)
+        return record
 
 
 _COLLECTOR: _Collector | None = None
 
 
-def _init(agent: str) -> None:
+def _init(cfg: CollectConfig) -> None:
     global _COLLECTOR
     import cat_gym  # noqa: F401
 
-    _COLLECTOR = _Collector(agent)
+    _COLLECTOR = _Collector(cfg)
 
 
 def _run(task) -> dict:
@@ -121,14 +197,14 @@ def _run(task) -> dict:
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     """Write the scene logs of a suite into ``cfg.out`` (resumable); returns the totals."""
+    global _COLLECTOR
     specs = get_suite(cfg.suite)
     if cfg.routes is not None:
         bad = [i for i in cfg.routes if not 0 <= i < len(specs)]
         if bad:
             raise ValueError(f"route positions {bad} are outside suite {cfg.suite!r} (0..{len(specs) - 1})")
         specs = tuple(specs[i] for i in cfg.routes)
-    if cfg.workers < 1:
-        raise ValueError(f"workers must be >= 1, got {cfg.workers}")
+    cfg.check()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob("*.partial"):  # left by a killed collection: that route runs again
@@ -144,13 +220,13 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
         bar.update(1)
 
     if todo:
+        _COLLECTOR = _Collector(cfg)  # here, so that a wrong agent fails at once rather than in the workers
         if cfg.workers == 1:
-            _init(cfg.agent)
             for task in todo:
                 finish(_run(task))
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init, initargs=(cfg.agent,)) as pool:
+            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init, initargs=(cfg,)) as pool:
                 for r in pool.imap_unordered(_run, todo):
                     finish(r)
     bar.close()

@@ -4,8 +4,9 @@ Each sample is one tick of one log. Its observation is rendered from the logged
 world state with the renderers and settings the envs use (``BevRenderer`` with the
 envs' ego offset, ``CameraRenderer`` in the tick's logged weather), so it equals
 what the live env returned at that tick, at whichever BEV preset, camera size or
-weather the dataset asks for. Labels come from the log: the ego's own future
-waypoints, the action the driver chose, the applied control and any extra labels.
+weather the dataset asks for. Labels come from the log: the waypoints (the ego's own
+future, or the expert's plan in logs where another agent drove), the action the driver
+chose, the applied control and any extra labels.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from cat_gym.data.scene_log import WAYPOINT_COUNT, WAYPOINT_SPACING_TICKS, SceneLog
+from cat_gym.data.scene_log import DRIVER_LABELS, WAYPOINT_COUNT, WAYPOINT_SPACING_TICKS, SceneLog
 from cat_gym.presets import PRESETS, bev_ego_offset_px
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
 from cat_gym.sensors.camera import CAMERA_NAMES, CameraRenderer, check_rig
@@ -37,7 +38,11 @@ MAX_OPEN_LOGS = 32
 
 
 def log_paths(paths_or_folder: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Path]:
-    """The scene-log files of a folder (``*.h5``, sorted by name), a single file, or a list of files (kept in order)."""
+    """The scene-log files of a folder (``*.h5``, sorted by name), a single file, or a list of
+    folders and files (kept in order, each folder's files sorted); a string may list several,
+    separated by commas (``data/train,data/dagger1``)."""
+    if isinstance(paths_or_folder, str) and "," in paths_or_folder:
+        paths_or_folder = [part for part in paths_or_folder.split(",") if part]
     if isinstance(paths_or_folder, (str, os.PathLike)):
         root = Path(paths_or_folder)
         if root.is_dir():
@@ -47,10 +52,11 @@ def log_paths(paths_or_folder: str | os.PathLike | Iterable[str | os.PathLike]) 
         else:
             raise FileNotFoundError(f"no scene log or folder at {root}")
     else:
-        paths = [Path(p) for p in paths_or_folder]
-        missing = [str(p) for p in paths if not p.is_file()]
+        items = [Path(p) for p in paths_or_folder]
+        missing = [str(p) for p in items if not p.exists()]
         if missing:
             raise FileNotFoundError(f"no scene log at {', '.join(missing[:5])}" + (" ..." if len(missing) > 5 else ""))
+        paths = [q for p in items for q in (log_paths(p) if p.is_dir() else [p])]
     if not paths:
         raise ValueError(f"no scene logs (*{LOG_SUFFIX}) in {paths_or_folder}")
     return paths
@@ -89,7 +95,8 @@ class SceneLogDataset(Dataset):
         camera_rig: overrides of the default camera rig (as the env setting ``camera_rig``).
         weather_override: render every camera image in this weather instead of the
             logged one (augmentation); None keeps the logged weather of each tick.
-        require_valid_waypoints: only ticks whose 2.5 s future is in the log.
+        require_valid_waypoints: only ticks with a whole waypoint label
+            (``SceneLog.valid_waypoints``: the 2.5 s future is logged, or the expert's plan is).
         in_memory: read every log whole into memory now (``SceneLog(in_memory=True)``):
             random ticks cost no file reads, and DataLoader workers forked afterwards
             share the arrays. For training on random ticks.
@@ -99,7 +106,11 @@ class SceneLogDataset(Dataset):
     ``speed`` float32 (1,)) and the labels ``waypoints`` float32 (10, 2) (the ego's
     own future positions, ego frame, 0.25 s apart), ``waypoints_valid`` bool (),
     ``action`` float32 (2,) (chosen at this tick), ``control`` float32 (3,)
-    ``[throttle, steer, brake]`` and every extra label of the logs (float32).
+    ``[throttle, steer, brake]`` and every extra label of the logs (float32). Logs
+    collected with the expert as labeller (``cat-gym collect --label expert``) carry the
+    expert's plan, which is their ``waypoints`` (``SceneLog.waypoints``); they mix with
+    expert logs, whose ``waypoints`` are the expert's own future (``DRIVER_LABELS`` are
+    not sample keys).
     The last tick of a log has no action: ``action``, ``control`` and the extra labels are NaN there.
 
     Files are opened lazily in each process and renderers are built per town on
@@ -156,12 +167,15 @@ class SceneLogDataset(Dataset):
             if self.in_memory:
                 self._held[k] = log
             with log:
-                usable = len(log) - int(np.ceil(WAYPOINT_COUNT * WAYPOINT_SPACING_TICKS)) if self.require_valid_waypoints else len(log)
+                usable = len(log)
+                if self.require_valid_waypoints:  # the last ticks have no whole future (a plan: the last tick has none)
+                    usable -= 1 if log.has_plan else int(np.ceil(WAYPOINT_COUNT * WAYPOINT_SPACING_TICKS))
                 ticks.append(max(usable, 0))
                 towns.append(log.town)
+                names = tuple(name for name in log.label_names if name not in DRIVER_LABELS)
                 if label_names is None:
-                    label_names = log.label_names
-                elif set(log.label_names) != set(label_names):
+                    label_names = names
+                elif set(names) != set(label_names):
                     raise ValueError(f"the logs carry different extra labels ({sorted(label_names)} and {sorted(log.label_names)} in {path}): "
                                      "a batch needs the same keys in every sample")
         self.towns: list[str] = towns
@@ -269,7 +283,8 @@ class SceneLogDataset(Dataset):
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
         out["control"] = log.control(t)
-        out.update(log.labels(t))
+        labels = log.labels(t)
+        out.update({name: labels[name] for name in self.label_names})
         return out
 
     def stationary_mask(self) -> np.ndarray:

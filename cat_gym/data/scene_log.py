@@ -80,7 +80,7 @@ import h5py
 import numpy as np
 
 from cat_gym.sensors.bev import ROUTE_MAX_POINTS
-from cat_gym.world.geometry import world_to_ego
+from cat_gym.world.geometry import ego_to_world, world_to_ego
 from cat_gym.world.routes import Route
 from cat_gym.world.state import DT_S, Snapshot
 from cat_gym.world.world import HISTORY_TICKS
@@ -112,6 +112,15 @@ READ_CHUNK_CACHE_BYTES = 1 << 20
 
 _ACTOR_GROUPS = {"vehicle_": "vehicles", "pedestrian_": "pedestrians"}
 """Snapshot fields with these prefixes are per-actor (ragged) and stored concatenated."""
+PLAN_LABEL = "expert_waypoints"
+"""Extra label (10, 2) of a log whose driver was not the expert (``cat-gym collect --label expert``,
+DAgger): the expert's plan decided at the tick, waypoints in the ego frame 0.25 s apart on the
+route (``policies.expert_plan``). Where a log carries it, it is the log's waypoint label
+(``SceneLog.waypoints``) instead of the ego's own future."""
+DROVE_LABEL = "expert_drove"
+"""Extra label () of such a log: 1 where the expert's action was applied, 0 where the agent's was."""
+DRIVER_LABELS = (PLAN_LABEL, DROVE_LABEL)
+"""Labels that say who drove and what the expert planned: a dataset may mix logs with and without them."""
 RESERVED_LABEL_NAMES = ("bev", "rgb_left", "rgb_front", "rgb_right", "goal", "command", "speed", "waypoints", "waypoints_valid", "action", "control")
 """Keys of a dataset sample that extra labels must not take."""
 _ROUTE_FIELDS = {"points": np.float64, "yaw": np.float64, "lane": np.int32, "command": np.int8, "goal_index": np.int64}
@@ -613,36 +622,55 @@ class SceneLog:
         t = self._check(t)
         return {name: values[t].copy() for name, values in self._labels.items()}
 
+    @property
+    def has_plan(self) -> bool:
+        """Whether the waypoint labels are the expert's plan (``PLAN_LABEL``) rather than the ego's own future."""
+        return PLAN_LABEL in self._labels
+
     def valid_waypoints(self, t: int, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS) -> bool:
-        """Whether the log holds the whole future of ``waypoints(t)`` (2.5 s by default)."""
-        return self._check(t) + num * spacing_ticks <= self.num_ticks - 1
+        """Whether ``waypoints(t)`` is a whole label: the log holds its whole future (2.5 s by
+        default), or, for a log with the expert's plan, the plan was decided at ``t`` (not the last tick)."""
+        t = self._check(t)
+        if self.has_plan and self._uses_plan(num, spacing_ticks):
+            return bool(np.isfinite(self._labels[PLAN_LABEL][t]).all())
+        return t + num * spacing_ticks <= self.num_ticks - 1
+
+    @staticmethod
+    def _uses_plan(num: int, spacing_ticks: float) -> bool:
+        return num == WAYPOINT_COUNT and spacing_ticks == WAYPOINT_SPACING_TICKS
 
     def waypoints(self, t: int, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS,
-                  from_pose: tuple[float, float, float] | None = None, lead_back: int | None = None) -> np.ndarray:
-        """(num, 2) float32 the ego's own future positions ``spacing_ticks * k`` ticks after ``t``
-        (k = 1..num; 0.25 s .. 2.5 s by default), in the ego frame of tick ``t`` (x forward, y left).
+                  from_pose: tuple[float, float, float] | None = None, lead_back: int | None = None, own: bool = False) -> np.ndarray:
+        """(num, 2) float32 waypoint labels of tick ``t`` in its ego frame (x forward, y left),
+        ``spacing_ticks`` apart (k = 1..num; 0.25 s .. 2.5 s by default).
 
-        Positions between logged ticks are interpolated linearly. Past the end of the
-        log the ego is held at its last logged position (``valid_waypoints`` tells).
+        The label is the ego's own future positions, interpolated linearly between logged
+        ticks and held at the last logged position past the end of the log
+        (``valid_waypoints`` tells); in a log with the expert's plan (``has_plan``, at the
+        default ``num`` and spacing, unless ``own``) it is that plan, the expert's decision
+        for a car where the ego was, whoever drove.
 
         ``from_pose`` (world x, y, yaw): the labels of an ego displaced there at tick ``t``
-        (pose augmentation): the logged path shifted by the displacement, the shift fading
+        (pose augmentation): the label path shifted by the displacement, the shift fading
         linearly to none at waypoint ``lead_back`` (None: the last) and none after it, in
-        the displaced ego's frame, so the labels lead back onto the logged path.
+        the displaced ego's frame, so the labels lead back onto the label path.
         """
         if lead_back is None:
             lead_back = num
         if isinstance(lead_back, bool) or not isinstance(lead_back, (int, np.integer)) or not 1 <= lead_back <= num:
             raise ValueError(f"lead_back={lead_back!r} is invalid: expected a waypoint number in 1..{num}")
         t = self._check(t)
-        last = self.num_ticks - 1
-        times = np.minimum(t + spacing_ticks * np.arange(1, num + 1), last)
-        i0 = np.floor(times).astype(np.int64)
-        i1 = np.minimum(i0 + 1, last)
-        w = (times - i0)[:, None]
-        xy = self.ego[:, :2]
-        points = (1.0 - w) * xy[i0] + w * xy[i1]
         x, y, yaw = (float(v) for v in self.ego_pose(t))
+        if self.has_plan and not own and self._uses_plan(num, spacing_ticks):
+            points = ego_to_world(self._labels[PLAN_LABEL][t].astype(np.float64), x, y, yaw)
+        else:
+            last = self.num_ticks - 1
+            times = np.minimum(t + spacing_ticks * np.arange(1, num + 1), last)
+            i0 = np.floor(times).astype(np.int64)
+            i1 = np.minimum(i0 + 1, last)
+            w = (times - i0)[:, None]
+            xy = self.ego[:, :2]
+            points = (1.0 - w) * xy[i0] + w * xy[i1]
         if from_pose is not None:
             fade = np.maximum(1.0 - np.arange(1, num + 1, dtype=np.float64)[:, None] / lead_back, 0.0)
             points = points + fade * np.array([from_pose[0] - x, from_pose[1] - y])
@@ -665,21 +693,29 @@ class SceneLog:
 
     def stationary(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, speed_mps: float = 0.1,
                    moved_m: float = 0.5) -> np.ndarray:
-        """(ticks,) bool: the ego stands (speed under ``speed_mps``) and is still within
-        ``moved_m`` of its place at the last waypoint's time (2.5 s on): the waits at lights
-        and in queues, whose labels are all zero. Ticks without that future are False."""
+        """(ticks,) bool: the ego stands (speed under ``speed_mps``) and its label keeps it within
+        ``moved_m`` of its place at the last waypoint (2.5 s on): the waits at lights and in
+        queues, whose labels are all zero. Ticks without a whole label are False."""
+        speed = np.asarray(self._ticks["speed"])
+        if self.has_plan and self._uses_plan(num, spacing_ticks):
+            plan = self._labels[PLAN_LABEL]
+            with np.errstate(invalid="ignore"):
+                return (speed < speed_mps) & (np.hypot(plan[:, -1, 0], plan[:, -1, 1]) < moved_m)
         xy = self.ego[:, :2]
 
         def test(ahead: int, m: int) -> np.ndarray:
             moved = np.hypot(*(xy[ahead:] - xy[:m]).T)
-            return (np.asarray(self._ticks["speed"][:m]) < speed_mps) & (moved < moved_m)
+            return (speed[:m] < speed_mps) & (moved < moved_m)
 
         return self._over_future(num, spacing_ticks, test)
 
     def turning(self, num: int = WAYPOINT_COUNT, spacing_ticks: float = WAYPOINT_SPACING_TICKS, lateral_m: float = 2.0) -> np.ndarray:
-        """(ticks,) bool: at the last waypoint's time (2.5 s on) the ego is more than
-        ``lateral_m`` sideways of where it points now (its own frame at the tick): the
-        turns and sharp curves, whose labels bend. Ticks without that future are False."""
+        """(ticks,) bool: the label's last waypoint (2.5 s on) lies more than ``lateral_m``
+        sideways of where the ego points now: the turns and sharp curves, whose labels bend.
+        Ticks without a whole label are False."""
+        if self.has_plan and self._uses_plan(num, spacing_ticks):
+            with np.errstate(invalid="ignore"):
+                return np.abs(self._labels[PLAN_LABEL][:, -1, 1]) > lateral_m
         pose = self.ego[:, :3].astype(np.float64)
 
         def test(ahead: int, m: int) -> np.ndarray:

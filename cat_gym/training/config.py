@@ -130,7 +130,7 @@ class TrainConfig:
     """Settings every trainer shares; None takes the value of the agent's ``SCHEDULE_PRESETS[preset]``."""
 
     data: str = "data/train"
-    """Folder (or file) of scene logs to train on."""
+    """Folder (or file) of scene logs to train on; several separated by commas (data/train,data/dagger1)."""
     out: str = "runs/train"
     """Run folder: best.pt, last.pt, tensorboard/, history.json, summary.json; rerun the same command to resume."""
     preset: str = "cpu"
@@ -162,6 +162,9 @@ class TrainConfig:
     bfloat16; the losses in fp32)."""
     seed: int = 0
     """Seed of the model's initialisation, the split, the sampling and the augmentations."""
+    init: str | None = None
+    """Start from the weights of this checkpoint (best.pt or last.pt of a run of the same kind and model settings; the
+    optimiser and schedule start fresh): fine-tuning, such as a DAgger iteration on aggregated logs. None: a new model."""
     log_every: int = 20
     """Optimiser steps between TensorBoard points."""
     fresh: bool = False

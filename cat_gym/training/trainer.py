@@ -16,6 +16,7 @@ docstring is its ``cat-gym train KIND`` flag's help, ``cat_gym.training.config``
   so far, ``<out>/best.pt`` (no optimiser state: the small file an agent loads).
   ``<out>/history.json`` holds the per-epoch records, ``<out>/summary.json`` the run.
   Both checkpoints are written atomically (``common.atomic_torch_save``).
+* Start: a new model seeded with ``seed``, or the weights of the checkpoint ``init``.
 * Resume: run the same command again; it continues after the last finished epoch
   (an epoch cut by a kill is redone, drawing the same samples and augmentations).
   A run with other settings (``TrainConfig.identity``), another model or other data
@@ -117,6 +118,14 @@ class Trainer:
         scheduler.load_state_dict(ckpt["scheduler"])
         return int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"]), ckpt.get("best")
 
+    def _initialise(self, model: torch.nn.Module, path: str) -> None:
+        """Load the weights of checkpoint ``path`` (``TrainConfig.init``) into a new model."""
+        ckpt = load_checkpoint(path, self.task.kind)
+        problems = config_differences(ckpt["model_config"], self.task.model_config())
+        if problems:
+            raise ValueError(f"init={path} holds another {self.task.kind} model ({'; '.join(problems)}): it cannot start this run")
+        model.load_state_dict(ckpt["model"])
+
     def validate(self, model: torch.nn.Module, loader: DataLoader) -> dict[str, float]:
         sums: dict[str, float] = {}
         count = 0
@@ -154,6 +163,8 @@ class Trainer:
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step_epochs, gamma=cfg.lr_gamma)
         start_epoch, step, history, best = self._resume(model, optimizer, scheduler, data, out)
+        if start_epoch == 0 and cfg.init is not None:
+            self._initialise(model, cfg.init)
         out.mkdir(parents=True, exist_ok=True)
         sampler = EpochSampler(len(train_set), cfg.samples_per_epoch or None, cfg.seed, chunk=getattr(cfg, "sample_chunk", 1) or 1, tag_epoch=True)
         train_loader = batch_sampler_loader(train_set, cfg.batch_size, cfg.workers, sampler)
