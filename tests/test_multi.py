@@ -274,3 +274,28 @@ def test_each_ego_sees_the_other_in_its_cameras():
     env.world.remove_ego(1)
     without = renderer.render([env.world.snapshot(0)])["rgb_front"]
     assert (front != without).any(axis=0).mean() > 0.02  # ego_1 fills part of ego_0's front view
+
+
+def test_weather_and_camera_rig_reach_the_cameras_as_in_the_single_agent_env():
+    """The multi-agent cameras honour the camera_rig setting, the weather setting, reset(options={"weather"}) and
+    set_weather, and see what CatUrban-Student-v0 sees with the same settings, route and seed."""
+    import cat_gym  # noqa: F401
+
+    rig = {"fov_deg": 90.0, "pitch_deg": 5.0}
+    kw = dict(town="Town02", traffic="empty", camera_size=(64, 36), camera_rig=rig, weather="WetSunset")
+    multi = make(num_agents=1, observation="student", route=3, **kw)
+    single = gym.make("CatUrban-Student-v0", route=3, **kw)
+    obs_multi, _ = multi.reset(seed=4)
+    obs_single, _ = single.reset(seed=4)
+    np.testing.assert_array_equal(obs_multi["ego_0"]["rgb_front"], obs_single["rgb_front"])
+    obs_multi, _ = multi.reset(seed=4, options={"weather": "ClearNight"})
+    obs_single, _ = single.reset(seed=4, options={"weather": "ClearNight"})
+    np.testing.assert_array_equal(obs_multi["ego_0"]["rgb_left"], obs_single["rgb_left"])
+    multi.set_weather("HardRainNoon")
+    single.unwrapped.set_weather("HardRainNoon")
+    step_multi = multi.step({"ego_0": np.zeros(2, np.float32)})[0]["ego_0"]
+    step_single = single.step(np.zeros(2, np.float32))[0]
+    np.testing.assert_array_equal(step_multi["rgb_right"], step_single["rgb_right"])
+    assert multi.score_record("ego_0")["weather"] == "HardRainNoon"
+    with pytest.raises(ValueError, match="ClearNoon"):
+        multi.set_weather("Sunny")

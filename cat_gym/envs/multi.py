@@ -17,6 +17,7 @@ from pettingzoo import ParallelEnv
 from cat_gym.criteria.route_scorer import RouteScorer
 from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.settings import EnvSettings, parse_settings
+from cat_gym.presets import bev_ego_offset_px
 from cat_gym.envs.urban import PEDESTRIANS, REGULAR_VEHICLE_FRACTION, TRAINING_ROUTES_PER_TOWN, check_action
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
 from cat_gym.sensors.colorize import colorize_bev
@@ -33,7 +34,7 @@ MIN_START_SEPARATION_M = 12.0
 """Drawn routes of different egos start at least this far apart (an ego is 4.9 m long)."""
 ROUTE_AHEAD_POINTS = 80
 """Dense route points (1 m apart) drawn into the BEV, as in the single-agent envs."""
-RESET_OPTIONS = ("routes", "town")
+RESET_OPTIONS = ("routes", "town", "weather")
 
 
 @dataclass(frozen=True)
@@ -151,7 +152,7 @@ class CatUrbanMultiEnv(ParallelEnv):
     ``max_steps`` (default 20,000; PettingZoo's ``max_cycles`` is accepted for it).
     Unknown keys or bad values raise ``ValueError``. ``render_mode="rgb_array"``
     gives the colour BEV of ego_0 (of the first ego still driving once ego_0 is
-    done). ``reset(options={"routes": [...], "town": ...})`` drives given routes
+    done). ``reset(options={"routes": [...], "town": ..., "weather": ...})`` drives given routes
     (a ``Route`` or a training route index per agent, placed as given).
 
     ## Version History
@@ -176,6 +177,7 @@ class CatUrbanMultiEnv(ParallelEnv):
         self.observation_spaces = {a: spaces.Dict(self._observation_space_items()) for a in self.possible_agents}
         self._cameras = None
         self._cameras_town: str | None = None
+        self.weather: str = s.weather
         if s.observation in ("student", "both"):
             from cat_gym.sensors.camera import CameraRenderer  # the student's sensors, only where they are needed
 
@@ -221,8 +223,8 @@ class CatUrbanMultiEnv(ParallelEnv):
         """Start an episode; returns ``(observations, infos)`` keyed by agent.
 
         ``options`` may hold ``routes`` (one ``Route`` or training route index per
-        agent, used as given, starts not checked) and ``town``; other keys are
-        ignored with a warning.
+        agent, used as given, starts not checked), ``town`` and ``weather`` (else the
+        setting's); other keys are ignored with a warning.
         """
         if seed is not None or self.np_random is None:
             self.np_random, _ = seeding.np_random(seed)
@@ -231,6 +233,7 @@ class CatUrbanMultiEnv(ParallelEnv):
         if unknown:
             warnings.warn(f"ignoring unknown reset option(s) {unknown}; valid options: {', '.join(RESET_OPTIONS)}", stacklevel=2)
         s = self.settings
+        self.set_weather(options.get("weather", s.weather))
         rng = self.np_random
         routes = options.get("routes")
         if routes is not None and len(routes) != s.num_agents:
@@ -385,7 +388,17 @@ class CatUrbanMultiEnv(ParallelEnv):
     def score_record(self, agent: str, status: str | None = None, repetition: int = 0) -> dict:
         """The leaderboard score record of an agent's route so far (``status`` overrides)."""
         e = self.agent_state(agent)
-        return e.scorer.record(e.route_name, self.world.town.name, self.settings.weather, repetition, status)
+        return e.scorer.record(e.route_name, self.world.town.name, self.weather, repetition, status)
+
+    def set_weather(self, name: str) -> None:
+        """Change the weather x daylight (cameras only) from the next observation on, as the
+        single-agent envs' ``set_weather``; ValueError lists the valid names."""
+        from cat_gym.sensors.weather_look import weather_look
+
+        weather_look(name)  # validates
+        self.weather = name
+        if self._cameras is not None:
+            self._cameras.set_weather(name)
 
     # -- observation --------------------------------------------------------------------------
     def _bev_renderer(self, channels: str | None = None) -> BevRenderer:
@@ -393,13 +406,14 @@ class CatUrbanMultiEnv(ParallelEnv):
         key = (self.world.town.name, channels)
         if key not in self._renderers:
             s = self.settings
-            self._renderers[key] = BevRenderer(self.world.town, size_px=s.bev_size, pixels_per_meter=s.pixels_per_meter, channels=channels)
+            self._renderers[key] = BevRenderer(self.world.town, size_px=s.bev_size, pixels_per_meter=s.pixels_per_meter,
+                                               ego_offset_px=bev_ego_offset_px(s.bev_size), channels=channels)
         return self._renderers[key]
 
     def _camera_renderer(self):
         if self._cameras is None or self._cameras_town != self.world.town.name:
             s = self.settings
-            self._cameras = self._camera_class(self.world.town, size=s.camera_size, weather=s.weather)
+            self._cameras = self._camera_class(self.world.town, size=s.camera_size, weather=self.weather, rig=s.camera_rig)
             self._cameras_town = self.world.town.name
         return self._cameras
 

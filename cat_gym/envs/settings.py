@@ -6,6 +6,7 @@ valid range, so a typo can never be silently ignored.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 from cat_gym.presets import PRESETS
@@ -98,9 +99,10 @@ def _check(name: str, value, settings: dict) -> object:
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 2000):
             bad("None or an integer in [0, 2000]")
     elif name == "route_length_m":
-        ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                                         and math.isfinite(v) for v in value)
         if not ok or not 20.0 <= value[0] <= value[1]:
-            bad("(min, max) metres with 20 <= min <= max")
+            bad("(min, max) finite metres with 20 <= min <= max")
         value = (float(value[0]), float(value[1]))
     elif name in ("terminate_on_infraction", "sudden_crossings"):
         if not isinstance(value, bool):

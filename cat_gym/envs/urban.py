@@ -36,14 +36,21 @@ TRAINING_ROUTES_PER_TOWN = 400
 
 
 def check_action(action) -> tuple[float, float]:
-    """``(steer, acceleration)`` clipped to [-1, 1]; ValueError for a wrong shape, NaN or inf."""
+    """``(steer, acceleration)`` clipped to [-1, 1]; ValueError for anything but 2 finite real numbers
+    (a wrong shape, NaN or inf, or booleans, complex numbers, strings, objects)."""
     if isinstance(action, np.ndarray) and action.shape == (2,) and action.dtype.kind == "f":
         steer, accel = float(action[0]), float(action[1])
     else:
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be an array of 2 numbers [steer, acceleration], got {action!r}") from exc
+        if isinstance(action, np.ndarray):
+            kinds = {action.dtype.kind}
+        elif isinstance(action, (list, tuple)):
+            kinds = {np.asarray(v).dtype.kind if isinstance(v, (int, float, np.number)) and not isinstance(v, (bool, np.bool_)) else "?"
+                     for v in action}
+        else:
+            kinds = {"?"}
+        if not kinds <= {"f", "i", "u"}:
+            raise ValueError(f"action must be an array of 2 real numbers [steer, acceleration], got {action!r}")
+        a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) [steer, acceleration], got shape {a.shape}")
         steer, accel = float(a[0]), float(a[1])
