@@ -97,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
             yield k, ENV_IDS[k % len(ENV_IDS)], args.examples, args.max_steps
             k += 1
 
+    from cat_gym.processes import exit_with_parent
+
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(args.workers) as pool:
+    with ctx.Pool(args.workers, initializer=exit_with_parent) as pool:
         for result in pool.imap_unordered(run_chunk, tasks()):
             chunks.append(result)
             summary = totals()

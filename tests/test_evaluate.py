@@ -243,3 +243,40 @@ def test_lockstep_and_parallel_workers_give_the_records_of_one_route_at_a_time(t
     for index, route in zip((0, 1, 3), sorted(together)):
         assert records([index], 1, f"alone{index}") == {route: together[route]}
     assert records([0, 1, 3], 2, "two_workers") == together
+
+
+def test_workers_end_with_a_killed_evaluation(tmp_path):
+    """A parent killed by a signal runs no clean-up: its spawned workers must not go on driving for nobody."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "cat_gym.cli", "evaluate", "--agent", "expert", "--suite", "longest6", "--workers", "2",
+           "--out", str(tmp_path / "ev")]  # routes of 1-2 km: each drive lasts longer than the wait below
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def workers() -> list[int]:
+        try:
+            return [int(k) for k in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        except FileNotFoundError:
+            return []
+
+    deadline = time.time() + 120
+    while time.time() < deadline and len(workers()) < 3:  # the resource tracker and 2 workers
+        time.sleep(0.2)
+    children = workers()
+    assert len(children) >= 3, "the evaluation never started its workers"
+    time.sleep(3.0)  # the workers are driving
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 4
+    while time.time() < deadline and any(Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid) for pid in children):
+        time.sleep(0.2)
+    alive = [pid for pid in children if Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid)]
+    for pid in alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, "workers went on after their evaluation was killed"
+
+
+def _state(pid: int) -> str:
+    try:
+        return next(line for line in Path(f"/proc/{pid}/status").read_text().splitlines() if line.startswith("State:")).lower()
+    except (FileNotFoundError, StopIteration):
+        return "zombie"

@@ -183,6 +183,9 @@ _COLLECTOR: _Collector | None = None
 def _init(cfg: CollectConfig) -> None:
     global _COLLECTOR
     import cat_gym  # noqa: F401
+    from cat_gym.processes import exit_with_parent
+
+    exit_with_parent()
 
     _COLLECTOR = _Collector(cfg)
 

@@ -10,10 +10,15 @@ written to a temporary file in the same folder and renamed onto their path
 Layout of a checkpoint (``kind`` names the model: ``teacher``, ...)::
 
     {"format": "cat-gym checkpoint", "version": 1, "kind": str,
-     "model_config": dict, "model": state dict, "train_config": dict,
+     "model_config": dict, "model": state dict, "weights_sha256": str (``weights_digest`` of "model"),
+     "train_config": dict,
      "data": {"hash": str, "train_logs": [names], "val_logs": [names], ...},
      "epoch": int (epochs finished), "step": int (optimiser steps), "history": [per-epoch dicts],
      "best": dict | None, and in ``last.pt`` only: "optimizer", "scheduler" state dicts}
+
+``load_checkpoint`` refuses, with a ValueError that says why, a file that is not one
+(truncated, another format, pickled objects), of another version or kind, or whose
+weights no longer match their recorded digest (changed after it was written).
 """
 
 from __future__ import annotations
@@ -63,10 +68,21 @@ def atomic_torch_save(obj: Mapping[str, Any], path: str | os.PathLike) -> Path:
     return path
 
 
+def weights_digest(state_dict: Mapping[str, torch.Tensor]) -> str:
+    """SHA-256 of a state dict: every entry's name, dtype, shape and bytes, in order."""
+    digest = hashlib.sha256()
+    for name, value in state_dict.items():
+        tensor = value.detach().cpu().contiguous() if isinstance(value, torch.Tensor) else torch.as_tensor(value)
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
+
+
 def make_checkpoint(kind: str, model: torch.nn.Module, model_config: Mapping[str, Any], **fields: Any) -> dict[str, Any]:
     """A checkpoint dict (see the module docstring); ``fields`` add or override entries."""
+    state = model.state_dict()
     out: dict[str, Any] = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": kind, "model_config": dict(model_config),
-                           "model": model.state_dict()}
+                           "model": state, "weights_sha256": weights_digest(state)}
     out.update(fields)
     return out
 
@@ -76,7 +92,9 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ValueError: not a cat-gym checkpoint, another version, or (with ``kind``) of another model.
+        ValueError: not a cat-gym checkpoint, another version, (with ``kind``) of another model, or
+            weights that do not match their recorded digest (``weights_sha256``; a checkpoint
+            without one is not checked).
     """
     path = Path(path)
     if not path.is_file():
@@ -91,6 +109,11 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
         raise ValueError(f"{path}: checkpoint version {ckpt.get('version')}, this cat-gym reads version {CHECKPOINT_VERSION}")
     if kind is not None and ckpt.get("kind") != kind:
         raise ValueError(f"{path} holds a {ckpt.get('kind')!r} model, not a {kind!r} one")
+    if not isinstance(ckpt.get("model"), Mapping) or not isinstance(ckpt.get("model_config"), Mapping):
+        raise ValueError(f"{path} is a cat-gym checkpoint without its model weights or model config")
+    recorded = ckpt.get("weights_sha256")
+    if recorded is not None and recorded != weights_digest(ckpt["model"]):
+        raise ValueError(f"{path}: the weights do not match the digest recorded when it was written (changed or corrupted since)")
     return ckpt
 
 
