@@ -1,4 +1,4 @@
-"""CatUrban-Teacher-v0: API conformance, determinism, bad input, learning."""
+"""CatUrban-Teacher-v0: API conformance, determinism, bad input (of the Student and Both ids too), learning."""
 
 import hashlib
 import subprocess
@@ -15,10 +15,15 @@ from cat_gym.registration import register_envs
 from policies.route_follower import RouteFollower
 
 
-def make(**kw):
+SINGLE_IDS = ("CatUrban-Teacher-v0", "CatUrban-Student-v0", "CatUrban-Both-v0")
+
+
+def make(env_id: str = "CatUrban-Teacher-v0", **kw):
     kw.setdefault("town", "Town02")
     kw.setdefault("traffic", "regular")
-    return gym.make("CatUrban-Teacher-v0", **kw)
+    if env_id != "CatUrban-Teacher-v0":
+        kw.setdefault("preset", "cpu")
+    return gym.make(env_id, **kw)
 
 
 def test_observation_matches_the_contract():
@@ -107,35 +112,47 @@ def test_registration_is_idempotent():
     assert "CatUrban-Teacher-v0" in gym.registry
 
 
-def test_bad_settings_raise_value_error_naming_valid_keys():
+@pytest.mark.parametrize("env_id", SINGLE_IDS)
+def test_bad_settings_raise_value_error_naming_valid_keys(env_id):
     with pytest.raises(ValueError, match="valid settings: .*town"):
-        make(twon="Town01")
+        make(env_id, twon="Town01")
     with pytest.raises(ValueError, match="Town01"):
-        make(town="Town99")
+        make(env_id, town="Town99")
     with pytest.raises(ValueError, match="empty"):
-        make(traffic="heavy")
+        make(env_id, traffic="heavy")
     with pytest.raises(ValueError, match="basic"):
-        make(bev_channels="everything")
+        make(env_id, bev_channels="everything")
     with pytest.raises(ValueError, match="ClearNoon"):
-        make(weather="Sunny")
-    with pytest.raises(ValueError):
-        make(bev_size=-3)
-    with pytest.raises(ValueError):
-        make(render_mode="ansi")
+        make(env_id, weather="Sunny")
+    with pytest.raises(ValueError, match="bev_size"):
+        make(env_id, bev_size=-3)
+    with pytest.raises(ValueError, match="camera_size"):
+        make(env_id, camera_size=(8, 8))
+    with pytest.raises(ValueError, match="camera_rig"):
+        make(env_id, camera_rig={"fov_deg": 200.0})
+    with pytest.raises(ValueError, match="render_mode"):
+        make(env_id, render_mode="ansi")
+    env = make(env_id)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(seed=0, options={"wether": "ClearNoon"})
+    with pytest.raises(ValueError, match="ClearNoon"):
+        env.reset(seed=0, options={"weather": "Sunny"})
 
 
-def test_bad_actions_raise_and_do_not_corrupt_state():
-    env = make()
+@pytest.mark.parametrize("env_id", SINGLE_IDS)
+def test_bad_actions_raise_and_do_not_corrupt_state(env_id):
+    env = make(env_id)
     with pytest.raises(gym.error.ResetNeeded):
         env.unwrapped.step(np.zeros(2, np.float32))
     env.reset(seed=0)
     before = env.unwrapped.world.ego.copy()
-    t_before = env.unwrapped.world.t
-    for bad, msg in ((np.array([np.nan, 0.0]), "finite"), (np.array([0.0, np.inf]), "finite"), (np.zeros(3), "shape"), ("go", "array")):
+    t_before, index_before = env.unwrapped.world.t, env.unwrapped.tracker.index
+    for bad, msg in ((np.array([np.nan, 0.0]), "finite"), (np.array([0.0, np.inf]), "finite"), (np.zeros(3), "shape"), ("go", "real numbers"),
+                     ([True, False], "real numbers"), (None, "real numbers"), (np.zeros((1, 2)), "shape")):
         with pytest.raises(ValueError, match=msg):
-            env.unwrapped.step(bad)
+            env.step(bad)
     np.testing.assert_array_equal(env.unwrapped.world.ego, before)
-    assert env.unwrapped.world.t == t_before
+    assert env.unwrapped.world.t == t_before and env.unwrapped.tracker.index == index_before
     # out of range is clipped: full throttle
     _, _, _, _, info = env.unwrapped.step(np.array([0.0, 5.0]))
     assert info["control"]["throttle"] == 1.0 and info["control"]["brake"] == 0.0
