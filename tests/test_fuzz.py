@@ -35,7 +35,7 @@ def test_every_bad_setting_raises_a_value_error_naming_it(env_id):
 def test_what_fuzzing_found_stays_fixed():
     """Regressions of the fuzzing's findings: booleans, complex numbers and numeric strings were taken for
     actions; an infinite route length was accepted; the multi-agent BEV ignored the ego offset of its size
-    (a 32 px BEV could not be built)."""
+    (a 32 px BEV could not be built); a valid num_vehicles beyond a town's room failed at reset."""
     import math
 
     import numpy as np
@@ -50,3 +50,6 @@ def test_what_fuzzing_found_stays_fixed():
     for env_id in ENV_IDS:  # raises ContractError unless ValueError names the setting
         assert check_invalid_setting(env_id, {"route_length_m": (50.0, math.inf)}, "route_length_m") == 0
     assert check_episode("CatUrbanMulti-v0", {"bev_size": 32, "num_agents": 1}, 0, [(True, np.zeros(2, np.float32), 3)]) == (3, 1)
+    for env_id in ("CatUrban-Teacher-v0", "CatUrbanMulti-v0"):
+        with pytest.warns(RuntimeWarning, match="has room for"):
+            assert check_episode(env_id, {"town": "Town01", "num_vehicles": 2000}, 0, [(True, np.zeros(2, np.float32), 2)]) == (2, 1)

@@ -39,7 +39,8 @@ class EnvSettings:
     preset: str | None = None
     """paper or cpu: sets camera_size, bev_size and pixels_per_meter unless given."""
     num_vehicles: int | None = None
-    """Override the traffic level's number of background vehicles."""
+    """Override the traffic level's number of background vehicles (more than a town has room for fill it, with a
+    RuntimeWarning; ``info["num_vehicles"]`` tells how many were placed)."""
     num_pedestrians: int | None = None
     """Override the traffic level's number of pedestrians."""
     route_length_m: tuple[float, float] = (150.0, 400.0)

@@ -33,6 +33,7 @@ compiled tick serves any number of them.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numba
@@ -215,7 +216,8 @@ class BackgroundTraffic:
     # ------------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, count: int | None, keep_clear_xy: np.ndarray | None = None, keep_clear_m: float = 15.0, first_id: int = 1) -> None:
         """Place ``count`` vehicles on the town's spawn points (None: on every free one;
-        beyond their number, more are placed between spawn points).
+        beyond their number, more are placed between spawn points; beyond those, the town is
+        full: as many as fit are placed, with a ``RuntimeWarning``, and ``count`` tells).
 
         ``keep_clear_xy`` (2,) or (K, 2): points (the egos' starts) that no vehicle is
         placed within ``keep_clear_m`` of."""
@@ -237,7 +239,9 @@ class BackgroundTraffic:
         if count is None:
             count = len(lanes)
         if count > len(lanes):
-            raise ValueError(f"{t.name} has room for {len(lanes)} vehicles, {count} requested")
+            warnings.warn(f"{t.name} has room for {len(lanes)} vehicles here, {count} requested: placing {len(lanes)}", RuntimeWarning,
+                          stacklevel=2)
+            count = len(lanes)
         pick = np.sort(rng.permutation(len(lanes))[:count])
         self._alloc(count)
         self.id[:] = np.arange(first_id, first_id + count)
