@@ -13,8 +13,9 @@ The weather changes every ``weather_every`` ticks (a name drawn from the route's
 seed), so one route's log shows several looks; the world and the BEV do not depend
 on it. Logs are named after the routes (``0123_Town05.h5``) and written atomically:
 killed and started again, a collection skips the routes whose file exists and
-redoes the one that was cut. Collection runs in the base ``CatUrbanEnv``, which
-renders no image: observations are rendered from the logs when they are loaded.
+redoes the one that was cut. A privileged driver runs in the base ``CatUrbanEnv``, which
+renders no image (another driver in the env of its observation): observations are
+rendered from the logs when they are loaded.
 """
 
 from __future__ import annotations
