@@ -472,3 +472,21 @@ def test_colorize(renderer):
         colorize_bev(bev[:5])
     basic = colorize_bev(bev[list(BEV_CHANNEL_PRESETS["basic"])], channels="basic")
     assert basic.shape == (SIZE, SIZE, 3)
+
+
+def test_the_static_raster_cache_is_bounded(monkeypatch):
+    """A process building BEVs at many resolutions (found fuzzing: workers grew past 5 GB) keeps only the
+    rasters that fit STATIC_CACHE_BYTES, the most recently used."""
+    from cat_gym.sensors import bev
+    from cat_gym.world.towns import load_town
+
+    town = load_town("Town02")
+    monkeypatch.setattr(bev, "_STATIC_CACHE", type(bev._STATIC_CACHE)())
+    first = bev.static_layers(town, 2.0)
+    monkeypatch.setattr(bev, "STATIC_CACHE_BYTES", 3 * bev._layers_bytes(first))
+    for ppm in (2.0, 2.5, 3.0, 3.5, 4.0, 2.0):
+        bev.static_layers(town, ppm)
+    total = sum(bev._layers_bytes(v) for v in bev._STATIC_CACHE.values())
+    assert total <= bev.STATIC_CACHE_BYTES or len(bev._STATIC_CACHE) == 1
+    assert list(bev._STATIC_CACHE)[-1][1] == 2.0, "the last one used is kept"
+    assert bev.static_layers(town, 2.0) is bev._STATIC_CACHE[list(bev._STATIC_CACHE)[-1]]

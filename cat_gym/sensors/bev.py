@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -153,7 +154,10 @@ class StaticLayers:
     pixels_per_meter: float
 
 
-_STATIC_CACHE: dict[tuple, StaticLayers] = {}
+_STATIC_CACHE: OrderedDict[tuple, StaticLayers] = OrderedDict()
+STATIC_CACHE_BYTES = 768 * 2**20
+"""The static rasters kept per process, least recently used dropped first (at least one): a process
+that builds BEVs at many resolutions (a sweep, the fuzzer) would otherwise keep every raster."""
 
 
 def _town_fingerprint(town: TownMap) -> str:
@@ -165,7 +169,8 @@ def _town_fingerprint(town: TownMap) -> str:
 
 
 def static_layers(town: TownMap, pixels_per_meter: float) -> StaticLayers:
-    """The static rasters of ``town``, built on first use and cached per process.
+    """The static rasters of ``town``, built on first use and cached per process
+    (``STATIC_CACHE_BYTES`` at most, least recently used dropped first).
 
     Keyed by the town's name, the resolution and a fingerprint of its lane geometry,
     so two different maps that share a name (tests) never share rasters.
@@ -175,7 +180,15 @@ def static_layers(town: TownMap, pixels_per_meter: float) -> StaticLayers:
     if layers is None:
         layers = _build_static_layers(town, float(pixels_per_meter))
         _STATIC_CACHE[key] = layers
+        while len(_STATIC_CACHE) > 1 and sum(_layers_bytes(v) for v in _STATIC_CACHE.values()) > STATIC_CACHE_BYTES:
+            _STATIC_CACHE.popitem(last=False)
+    else:
+        _STATIC_CACHE.move_to_end(key)
     return layers
+
+
+def _layers_bytes(layers: StaticLayers) -> int:
+    return layers.road.nbytes + layers.lane_markings.nbytes + layers.packed.nbytes
 
 
 def _lane_borders(town: TownMap, lane: int) -> tuple[np.ndarray, np.ndarray]:
