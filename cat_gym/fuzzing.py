@@ -30,13 +30,14 @@ import numpy as np
 from hypothesis import strategies as st
 
 from cat_gym.envs.settings import TRAFFIC_LEVELS
+from cat_gym.envs.multi import MULTI_ENV_ID
+from cat_gym.registration import ENVIRONMENTS, make_env
 from cat_gym.presets import PRESETS
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
 from cat_gym.world.towns import TOWN_NAMES
 from cat_gym.world.weather import WEATHER_NAMES
 
-SINGLE_ENV_IDS = ("CatUrban-Teacher-v0", "CatUrban-Student-v0", "CatUrban-Both-v0")
-MULTI_ENV_ID = "CatUrbanMulti-v0"
+SINGLE_ENV_IDS = tuple(ENVIRONMENTS)
 ENV_IDS = SINGLE_ENV_IDS + (MULTI_ENV_ID,)
 
 _RIG_LIMITS = {"fov_deg": (10.0, 150.0), "x_m": (-10.0, 10.0), "y_m": (-5.0, 5.0), "z_m": (0.3, 10.0), "pitch_deg": (-45.0, 45.0)}
@@ -196,23 +197,10 @@ class ContractError(AssertionError):
     """The env broke the contract of ``check_episode`` (not an expected ``ValueError``)."""
 
 
-def make_env(env_id: str, settings: dict):
-    """The env of an id with keyword settings (the PettingZoo env for the multi-agent id)."""
-    import gymnasium as gym
-
-    import cat_gym  # noqa: F401 - registers the ids
-
-    if env_id == MULTI_ENV_ID:
-        from cat_gym.envs.multi import CatUrbanMultiEnv
-
-        return CatUrbanMultiEnv(**settings)
-    return gym.make(env_id, disable_env_checker=True, **settings)
-
-
 def check_invalid_setting(env_id: str, settings: dict, name: str) -> int:
     """Building ``env_id`` with ``settings`` must raise ValueError naming ``name`` (returns 0: no step taken)."""
     try:
-        env = make_env(env_id, settings)
+        env = make_env(env_id, **settings)
     except ValueError as exc:
         if name and name not in str(exc):
             raise ContractError(f"{env_id}: the error for bad setting {name}={settings[name]!r} does not name it: {exc}") from exc
@@ -238,7 +226,7 @@ def check_episode(env_id: str, settings: dict, seed: int, runs: Sequence[tuple[b
     """Build, reset (seed) and play ``runs`` (``action_runs``) for at most ``max_steps``
     env steps, checking the contract (module docstring); returns (steps taken, episodes begun)."""
     multi = env_id == MULTI_ENV_ID
-    env = make_env(env_id, settings)
+    env = make_env(env_id, **settings)
     steps, episodes = 0, 1
     try:
         obs, _ = env.reset(seed=seed)

@@ -29,6 +29,18 @@ def register_envs() -> None:
     _preload_in_forkserver()
 
 
+def make_env(env_id: str, **settings):
+    """The env of any cat-gym id with keyword settings: ``gym.make`` (without its env checker)
+    for the gymnasium ids, the PettingZoo ``ParallelEnv`` for the multi-agent ones."""
+    import importlib
+
+    register_envs()
+    if env_id in MULTI_AGENT_ENVIRONMENTS:
+        module, cls = MULTI_AGENT_ENVIRONMENTS[env_id].split(":")
+        return getattr(importlib.import_module(module), cls)(**settings)
+    return gym.make(env_id, disable_env_checker=True, **settings)
+
+
 def _preload_in_forkserver() -> None:
     """Make worker processes started by a forkserver (SB3's ``SubprocVecEnv`` default on
     Linux) import cat_gym, so plain ids like ``"CatUrban-Student-v0"`` resolve there.

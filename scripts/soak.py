@@ -81,13 +81,13 @@ def summarize(run: dict) -> dict:
 def soak_env(env_id: str, steps: int, every: int, preset: str, reset_every: int, weather_every: int, seed: int) -> dict:
     import numpy as np
 
-    from cat_gym.fuzzing import MULTI_ENV_ID, make_env
+    from cat_gym.registration import MULTI_AGENT_ENVIRONMENTS, make_env
     from cat_gym.world.weather import WEATHER_NAMES
     from policies.route_follower import RouteFollower
 
-    multi = env_id == MULTI_ENV_ID
+    multi = env_id in MULTI_AGENT_ENVIRONMENTS
     settings = {"preset": preset, "traffic": "dense"} | ({"num_agents": 2, "observation": "both"} if multi else {})
-    env = make_env(env_id, settings)
+    env = make_env(env_id, **settings)
     rng = np.random.default_rng(seed)
     driver = RouteFollower()
     env.reset(seed=seed)

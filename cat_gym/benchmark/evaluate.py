@@ -80,6 +80,15 @@ ENV_CLASSES = {"none": "cat_gym.envs.urban:CatUrbanEnv", "teacher": "cat_gym.env
 """The env class an agent of each ``observation`` drives in (``module:class``)."""
 
 
+def make_agent_env(agent, traffic: str):
+    """The env ``agent`` drives in: the class of its ``observation`` (``ENV_CLASSES``) with the
+    ``traffic`` level and the agent's ``env_settings`` (a learned agent's BEV or camera sizes)."""
+    import importlib
+
+    module, cls = ENV_CLASSES[agent.observation].split(":")
+    return getattr(importlib.import_module(module), cls)(traffic=traffic, **dict(getattr(agent, "env_settings", {}) or {}))
+
+
 class _Drive:
     """One route under way in a worker: its task, env, agent and trace."""
 
@@ -100,13 +109,9 @@ class _Worker:
         self.slots = int(getattr(self.agent, "forward_batch", 1)) if hasattr(type(self.agent), "act_batch") else 1
 
     def env_for(self, spec: RouteSpec, slot: int = 0):
-        import importlib
-
-        settings = dict(getattr(self.agent, "env_settings", {}) or {})
-        key = (slot, self.agent.observation, spec.traffic, tuple(sorted(settings.items())))
+        key = (slot, spec.traffic)
         if key not in self.envs:
-            module, cls = ENV_CLASSES[self.agent.observation].split(":")
-            self.envs[key] = getattr(importlib.import_module(module), cls)(traffic=spec.traffic, **settings)
+            self.envs[key] = make_agent_env(self.agent, spec.traffic)
         return self.envs[key]
 
     def start(self, spec: RouteSpec, repetition: int, seed: int, slot: int) -> _Drive | dict:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cat_gym.benchmark.evaluate import task_seed
+from cat_gym.benchmark.evaluate import make_agent_env, task_seed
 from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL, SceneLogWriter
 from cat_gym.world.weather import WEATHER_NAMES
@@ -120,16 +120,9 @@ class _Collector:
         self.envs: dict = {}
 
     def env_for(self, spec: RouteSpec):
-        import importlib
-
-        from cat_gym.benchmark.evaluate import ENV_CLASSES
-
-        env = self.envs.get(spec.traffic)
-        if env is None:
-            module, cls = ENV_CLASSES[self.agent.observation].split(":")
-            settings = dict(getattr(self.agent, "env_settings", {}) or {})
-            env = self.envs[spec.traffic] = getattr(importlib.import_module(module), cls)(traffic=spec.traffic, **settings)
-        return env
+        if spec.traffic not in self.envs:
+            self.envs[spec.traffic] = make_agent_env(self.agent, spec.traffic)
+        return self.envs[spec.traffic]
 
     def run(self, spec: RouteSpec, out: str, seed: int, weather_every: int) -> dict:
         t0 = time.perf_counter()

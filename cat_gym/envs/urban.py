@@ -42,13 +42,11 @@ def check_action(action) -> tuple[float, float]:
         steer, accel = float(action[0]), float(action[1])
     else:
         if isinstance(action, np.ndarray):
-            kinds = {action.dtype.kind}
-        elif isinstance(action, (list, tuple)):
-            kinds = {np.asarray(v).dtype.kind if isinstance(v, (int, float, np.number)) and not isinstance(v, (bool, np.bool_)) else "?"
-                     for v in action}
+            real = action.dtype.kind in "fiu"
         else:
-            kinds = {"?"}
-        if not kinds <= {"f", "i", "u"}:
+            real = isinstance(action, (list, tuple)) and all(
+                isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) for v in action)
+        if not real:
             raise ValueError(f"action must be an array of 2 real numbers [steer, acceleration], got {action!r}")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
