@@ -17,7 +17,7 @@ the ego's) are sorted into:
 rule's 1 m/s, and the first metres after a stop); ``beside brake``: the teacher's guard
 said ``vehicle_beside`` at least once in them.
 
-Traces that log standstills (10 s or more, since 2026-12-18) add where the time went:
+Traces that log standstills (10 s or more) add where the time went:
 ``stood s`` the seconds stood in them, ``stood s: <reason>`` the part under each of the
 agent's guard reasons (``none``: without one), and ``stops of 60 s or more`` their count.
 """
