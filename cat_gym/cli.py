@@ -61,7 +61,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
 """Models of ``cat-gym train`` (DESIGN section 9)."""
-TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher")}
+TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher"),
+            "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl")}
 """The implemented kinds: module, config dataclass, train function."""
 
 
@@ -80,9 +81,11 @@ def _train(args: argparse.Namespace) -> int:
 
     config_cls, train = _trainer(args.kind)
     summary = train(config_from_args(config_cls, args))
-    print(json.dumps({"out": summary["out"], "best": summary["best"], "epochs": summary["epochs"], "parameters": summary["parameters"],
-                      "last_epoch": summary["history"][-1] if summary["history"] else None}, indent=2))
-    print(f"best checkpoint: {summary['out']}/best.pt")
+    shown = {key: summary[key] for key in ("out", "best", "epochs", "steps", "parameters") if key in summary}
+    if summary.get("history"):
+        shown["last_epoch"] = summary["history"][-1]
+    print(json.dumps(shown, indent=2))
+    print(f"best checkpoint: {summary.get('best_checkpoint', summary['out'] + '/best.pt')}")
     return 0
 
 
@@ -132,10 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--train", default=None, choices=TRAIN_KINDS, help="measure this trainer's samples/s instead (end to end and model alone)")
     bench.add_argument("--data", default=None, help="--train: scene logs to read (default: a few train routes collected into runs/bench_data)")
     bench.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="--train: size preset")
-    bench.add_argument("--batches", type=int, default=30, help="--train: timed batches per measurement")
+    bench.add_argument("--batches", type=int, default=30, help="--train: timed batches per measurement (rl: timed PPO updates)")
     bench.add_argument("--batch-size", type=int, default=None, help="--train: default the preset's")
     bench.add_argument("--threads", type=int, default=None, help="--train: torch threads (default the preset's)")
-    bench.add_argument("--workers", type=int, default=None, help="--train: DataLoader workers (default the preset's)")
+    bench.add_argument("--workers", type=int, default=None, help="--train: DataLoader workers (rl: env processes; default the preset's)")
     bench.add_argument("--precision", default=None, choices=("fp32", "bf16"), help="--train: default the preset's")
     bench.set_defaults(func=_bench)
     ev = sub.add_parser("evaluate", help="run an agent over a route suite (closed loop, resumable)")

@@ -90,10 +90,26 @@ def bench_command(cfg: TrainBenchConfig) -> str:
     return " ".join(parts)
 
 
+def _run_rl_bench(cfg: TrainBenchConfig, progress: bool) -> dict[str, Any]:
+    """The RL expert's PPO (``baselines.rl_expert.bench``): ``batches`` timed updates, ``workers`` env processes."""
+    if cfg.data is not None or cfg.precision is not None:
+        raise ValueError("cat-gym bench --train rl learns from its envs: --data and --precision do not apply")
+    from baselines.rl_expert.bench import bench_rl
+
+    result = bench_rl(cfg.preset, updates=cfg.batches, threads=cfg.threads, workers=cfg.workers, batch_size=cfg.batch_size, progress=progress)
+    result["command"] = bench_command(cfg)
+    if cfg.out:
+        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(cfg.out, result)
+    return result
+
+
 def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, Any]:
     """Measure (see the module docstring); writes ``cfg.out`` as JSON when given."""
+    if cfg.kind == "rl":
+        return _run_rl_bench(cfg, progress)
     if cfg.kind != "teacher":
-        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher")
+        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher, rl")
     from cat_gym.training.common import EpochSampler, set_threads
     from cat_gym.training.teacher import TeacherTask, TeacherTrainConfig
     from cat_gym.training.trainer import Trainer, batch_sampler_loader

@@ -1,0 +1,256 @@
+"""``cat-gym train rl``: SB3 PPO of the Roach-like RL expert on ``CatUrban-Teacher-v0``.
+
+* Envs: ``cfg.envs`` envs over ``cfg.workers`` processes (``GroupedSubprocVecEnv``), each a
+  ``make_rl_env`` of the preset with the traffic levels of ``cfg.traffic`` in turn, its own
+  route generator and seed.
+* Policy: ``BetaPolicy`` with the ``RoachCNN`` features extractor of the preset.
+* Run folder ``cfg.out``: ``last.zip`` (written atomically at least every minute and at
+  every validation), ``best.zip`` (the best validation DS so far), ``curve.json`` and
+  ``curve.png`` (DS, RC and IS of each validation against environment steps),
+  ``val/STEPS/`` (each validation's ``cat-gym evaluate`` results), ``tensorboard/``
+  (SB3's ``rollout/``, ``train/`` and ``time/`` scalars, ``val/ds``, ``val/rc``, ``val/is``,
+  ``perf/steps_per_s``), ``run.json`` (the config) and ``summary.json``.
+* Resume: rerunning the same command continues from ``last.zip`` (PPO's step count, weights
+  and optimiser; the rollout in progress is collected again), to ``cfg.steps`` in total.
+* Validation: every ``cfg.val_every`` steps ``cat-gym evaluate --agent rl_expert`` drives the
+  held-out train routes (``val_positions``) with the leaderboard's rules (no RL endings).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from baselines.rl_expert.config import RLTrainConfig, env_settings
+from cat_gym.files import atomic_write_json
+
+__all__ = ["RLTrainConfig", "train_rl"]
+
+SAVE_EVERY_S = 60.0
+KIND = "rl"
+
+
+def _env_fn(preset: str, traffic: str, seed: int, max_lateral_m: float, blocked_s: float):
+    def make():
+        from baselines.rl_expert.env import make_rl_env
+
+        return make_rl_env(preset, traffic, seed, max_lateral_m, blocked_s)
+
+    return make
+
+
+def make_vec_env(cfg: RLTrainConfig):
+    """The training envs of a resolved config over ``cfg.workers`` processes (0: in this process), monitored."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from baselines.rl_expert.vec_env import GroupedSubprocVecEnv
+
+    levels = cfg.traffic_levels()
+    fns = [_env_fn(cfg.preset, levels[i % len(levels)], cfg.seed * 1000 + i, cfg.max_lateral_m, cfg.blocked_s) for i in range(cfg.envs)]
+    vec = GroupedSubprocVecEnv(fns, cfg.workers) if cfg.workers > 0 else DummyVecEnv(fns)
+    vec.seed(cfg.seed)
+    return VecMonitor(vec)
+
+
+def ppo_kwargs(cfg: RLTrainConfig) -> dict[str, Any]:
+    """``PPO`` keyword arguments of a resolved config (policy and env aside)."""
+    from baselines.rl_expert.model import policy_kwargs
+
+    return {"learning_rate": cfg.lr, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.epochs, "gamma": cfg.gamma,
+            "gae_lambda": cfg.gae_lambda, "clip_range": cfg.clip_range, "ent_coef": cfg.ent_coef, "vf_coef": cfg.vf_coef,
+            "max_grad_norm": cfg.max_grad_norm, "target_kl": cfg.target_kl, "policy_kwargs": policy_kwargs(cfg.preset, cfg.beta_offset),
+            "seed": cfg.seed, "device": "cpu"}
+
+
+def new_model(cfg: RLTrainConfig, env, tensorboard_log: str | None = None):
+    """A fresh PPO with the Beta policy of a resolved config, carrying its ``cat_gym`` metadata."""
+    from stable_baselines3 import PPO
+
+    from baselines.rl_expert.distribution import BetaPolicy
+
+    model = PPO(BetaPolicy, env, tensorboard_log=tensorboard_log, verbose=0, **ppo_kwargs(cfg))
+    model.cat_gym = {"kind": KIND, "preset": cfg.preset, "env_settings": env_settings(cfg.preset), "config": asdict(cfg)}
+    return model
+
+
+def atomic_save(model, path: Path) -> None:
+    """``model.save`` to ``path`` through a temporary file (a crash leaves the old file whole)."""
+    tmp = path.with_name(path.stem + ".tmp.zip")
+    model.save(str(tmp))
+    os.replace(tmp, path)
+
+
+def validate(cfg: RLTrainConfig, checkpoint: Path, out: Path) -> dict:
+    """``cat-gym evaluate --agent rl_expert`` of ``checkpoint`` on the held-out train routes
+    (resumable in ``out``); returns the suite summary with ``steps`` and ``wall_s``."""
+    import torch
+
+    from baselines.rl_expert.env import val_positions
+    from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+
+    t0 = time.perf_counter()
+    threads = torch.get_num_threads()
+    try:
+        results = evaluate(EvalConfig(agent="rl_expert", suite="train", routes=val_positions(cfg.val_routes_per_town), checkpoint=str(checkpoint),
+                                      out=str(out), workers=1, seed=cfg.seed), progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    s = results["summary"]
+    return {"ds": s["ds_mean"], "ds_std": s["ds_std"], "rc": s["rc_mean"], "is": s["is_mean"], "routes": len(results["routes"]),
+            "wall_s": round(time.perf_counter() - t0, 1)}
+
+
+def plot_curve(curve: list[dict], path: Path) -> None:
+    """DS, RC and IS of the validations against environment steps, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [c["steps"] / 1e6 for c in curve]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    ax.plot(steps, [c["ds"] for c in curve], "o-", label="DS")
+    ax.plot(steps, [c["rc"] for c in curve], "s--", label="RC", alpha=0.6)
+    ax.plot(steps, [100 * c["is"] for c in curve], "^:", label="IS x 100", alpha=0.6)
+    ax.set_xlabel("environment steps (millions)")
+    ax.set_ylabel("held-out train routes")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title("rl_expert learning curve")
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _callback(cfg: RLTrainConfig, out: Path, curve: list[dict], progress: bool):
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class RunCallback(BaseCallback):
+        """Progress, periodic ``last.zip``, validations with ``best.zip`` and the curve."""
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=cfg.steps, initial=self.model.num_timesteps, desc="rl_expert PPO", unit="step", disable=not progress,
+                            smoothing=0.05)
+            self.saved_at = time.perf_counter()
+            self.t0, self.steps0 = time.perf_counter(), self.model.num_timesteps
+            done = {c["steps"] for c in curve}
+            self.next_val = (self.model.num_timesteps // cfg.val_every + 1) * cfg.val_every
+            if self.model.num_timesteps and self.model.num_timesteps % cfg.val_every == 0 and self.model.num_timesteps not in done:
+                self.next_val = self.model.num_timesteps  # a validation interrupted before it was recorded
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            if self.model.num_timesteps >= self.next_val:
+                self.run_validation()
+            return True
+
+        def _on_rollout_end(self) -> None:
+            elapsed = time.perf_counter() - self.t0
+            if elapsed > 0:
+                self.logger.record("perf/steps_per_s", (self.model.num_timesteps - self.steps0) / elapsed)
+            if time.perf_counter() - self.saved_at > SAVE_EVERY_S:
+                atomic_save(self.model, out / "last.zip")
+                self.saved_at = time.perf_counter()
+            buffer = self.model.ep_info_buffer
+            if buffer:
+                self.bar.set_postfix_str(f"ep reward {sum(e['r'] for e in buffer) / len(buffer):.1f}"
+                                         + (f" val DS {curve[-1]['ds']:.1f}" if curve else ""))
+
+        def run_validation(self) -> None:
+            steps = int(self.model.num_timesteps)
+            self.next_val = (steps // cfg.val_every + 1) * cfg.val_every
+            atomic_save(self.model, out / "last.zip")
+            self.saved_at = time.perf_counter()
+            folder = out / "val" / f"{steps:09d}"
+            folder.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(out / "last.zip", folder / "model.zip")
+            entry = {"steps": steps, **validate(cfg, folder / "model.zip", folder)}
+            best = max((c["ds"] for c in curve), default=-1.0)
+            curve.append(entry)
+            atomic_write_json(out / "curve.json", {"command": train_command(cfg), "val_positions": _positions(cfg), "curve": curve})
+            plot_curve(curve, out / "curve.png")
+            if entry["ds"] > best:
+                tmp = out / "best.tmp.zip"
+                shutil.copyfile(folder / "model.zip", tmp)
+                os.replace(tmp, out / "best.zip")
+            for key in ("ds", "rc", "is"):
+                self.logger.record(f"val/{key}", entry[key])
+            self.logger.dump(steps)
+            self.bar.write(f"validation at {steps:,} steps: DS {entry['ds']:.1f} RC {entry['rc']:.1f} IS {entry['is']:.2f} "
+                           f"({entry['wall_s']:.0f} s)")
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return RunCallback()
+
+
+def _positions(cfg: RLTrainConfig) -> list[int]:
+    from baselines.rl_expert.env import val_positions
+
+    return val_positions(cfg.val_routes_per_town)
+
+
+def train_command(cfg: RLTrainConfig) -> str:
+    from cat_gym.training.config import command_line
+
+    return command_line("cat-gym train rl", cfg, RLTrainConfig(), always=("out", "preset", "steps"))
+
+
+def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
+    """Train (or resume) the RL expert; returns the summary (also ``out/summary.json``)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    cfg = cfg.resolved()
+    out = Path(cfg.out)
+    run_path = out / "run.json"
+    last = out / "last.zip"
+    if cfg.fresh and out.exists():
+        for name in ("last.zip", "best.zip", "curve.json", "curve.png", "summary.json", "run.json"):
+            (out / name).unlink(missing_ok=True)
+        shutil.rmtree(out / "val", ignore_errors=True)
+        shutil.rmtree(out / "tensorboard", ignore_errors=True)
+    resume = last.is_file()
+    if resume:
+        previous = json.loads(run_path.read_text()).get("identity") if run_path.is_file() else None
+        if previous != json.loads(json.dumps(cfg.identity())):
+            raise ValueError(f"{out} holds an RL run with other settings ({previous}); pass --fresh to start over or use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(run_path, {"identity": cfg.identity(), "config": asdict(cfg), "command": train_command(cfg)})
+    curve_path = out / "curve.json"
+    curve: list[dict] = json.loads(curve_path.read_text())["curve"] if resume and curve_path.is_file() else []
+    torch.set_num_threads(cfg.threads)
+    env = make_vec_env(cfg)
+    started = time.perf_counter()
+    try:
+        if resume:
+            model = PPO.load(str(last), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
+            model.cat_gym["config"] = asdict(cfg)
+        else:
+            model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
+        steps0 = int(model.num_timesteps)
+        remaining = cfg.steps - steps0
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=_callback(cfg, out, curve, progress), tb_log_name="ppo",
+                        reset_num_timesteps=False)
+        atomic_save(model, last)
+    finally:
+        env.close()
+    wall = time.perf_counter() - started
+    parameters = sum(p.numel() for p in model.policy.parameters())
+    best = max(curve, key=lambda c: c["ds"]) if curve else None
+    summary = {"kind": KIND, "out": str(out), "command": train_command(cfg), "steps": int(model.num_timesteps), "parameters": parameters,
+               "best": best, "best_checkpoint": str(out / "best.zip") if best else str(last), "curve": curve,
+               "wall_s_this_run": round(wall, 1), "steps_per_s_this_run": round((model.num_timesteps - steps0) / wall, 1) if wall > 0 else None}
+    atomic_write_json(out / "summary.json", summary)
+    return summary
