@@ -52,7 +52,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         if not isinstance(agent_kwargs, dict):
             raise ValueError(f"--agent-kwargs must be a JSON object of the agent's keyword arguments, got {args.agent_kwargs!r}")
         cfg = EvalConfig(agent=args.agent, suite=args.suite, repetitions=args.repetitions, out=out, workers=args.workers, seed=args.seed,
-                         checkpoint=args.checkpoint, routes=routes, agent_kwargs=agent_kwargs, trace=args.trace)
+                         checkpoint=args.checkpoint, routes=routes, agent_kwargs=agent_kwargs, trace=args.trace, backend=args.backend,
+                         ray_address=args.ray_address)
         results = evaluate(cfg)
     print(make_table([results], "markdown"))
     print(f"results: {out}/results.json")
@@ -108,7 +109,8 @@ def _collect(args: argparse.Namespace) -> int:
 
     summary = collect(CollectConfig(suite=args.suite, out=args.out, workers=args.workers, agent=args.agent, seed=args.seed,
                                     weather_every=args.weather_every, routes=parse_routes(args.routes), label=args.label,
-                                    checkpoint=args.checkpoint, expert_share=args.expert_share, mix_every=args.mix_every))
+                                    checkpoint=args.checkpoint, expert_share=args.expert_share, mix_every=args.mix_every,
+                                    backend=args.backend, ray_address=args.ray_address))
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=2))
     return 1 if summary["errors"] else 0
 
@@ -153,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--routes", default=None, help="only these suite positions, e.g. 0,3,5:9")
     ev.add_argument("--agent-kwargs", default=None,
                     help='JSON keyword arguments of the agent, e.g. \'{"controller": {"aim_index": 2}}\' for the teacher')
+    ev.add_argument("--backend", default="local", choices=("local", "ray"), help="local: --workers processes here; ray: --workers Ray "
+                    "actors (pip install 'cat-gym[ray]'), the same records")
+    ev.add_argument("--ray-address", default=None, help="--backend ray: the cluster (auto, ray://head:10001); default RAY_ADDRESS or a "
+                    "local instance")
     ev.add_argument("--trace", action="store_true", help="write the context of each counted infraction (ego, other actor, last 3 s "
                     "of speed, action and the agent's info) to trace.jsonl in --out")
     ev.add_argument("--open-loop", action="store_true", help="open loop on held-out scene logs (--data): ADE, FDE, collision rate")
@@ -187,6 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--expert-share", type=float, default=0.0, help="--label expert: probability that the expert's own action drives "
                     "a segment of --mix-every ticks (decay it over DAgger iterations)")
     co.add_argument("--mix-every", type=int, default=20, help="--label expert: ticks per segment of one driver")
+    co.add_argument("--backend", default="local", choices=("local", "ray"), help="local: --workers processes here; ray: --workers Ray "
+                    "actors that send their logs back (pip install 'cat-gym[ray]')")
+    co.add_argument("--ray-address", default=None, help="--backend ray: the cluster (auto, ray://head:10001); default RAY_ADDRESS or a "
+                    "local instance")
     co.set_defaults(func=_collect)
     add_table_parser(sub)
     return parser

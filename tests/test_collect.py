@@ -101,3 +101,19 @@ def test_collect_refuses_a_learned_driver_without_the_expert_as_labeller(tmp_pat
                 progress=False)
     with pytest.raises(ValueError, match="own logs"):
         collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path), workers=1, label="expert"), progress=False)
+
+
+def test_the_ray_backend_writes_the_logs_of_the_local_backend(tmp_path):
+    """Ray actors send their logs back: the same file, byte for byte, as a local collection."""
+    import pytest
+
+    ray = pytest.importorskip("ray")
+    try:
+        for backend in ("local", "ray"):
+            summary = collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path / backend), workers=1, backend=backend), progress=False)
+            assert summary["routes_written"] == 1 and not summary["errors"]
+        assert "--backend ray" in summary["command"]
+    finally:
+        ray.shutdown()
+    local, on_ray = (tmp_path / "local" / "0000_Town02.h5").read_bytes(), (tmp_path / "ray" / "0000_Town02.h5").read_bytes()
+    assert local == on_ray and not list((tmp_path / "ray").glob("*.partial"))

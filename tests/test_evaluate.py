@@ -280,3 +280,30 @@ def _state(pid: int) -> str:
         return next(line for line in Path(f"/proc/{pid}/status").read_text().splitlines() if line.startswith("State:")).lower()
     except (FileNotFoundError, StopIteration):
         return "zombie"
+
+
+def test_the_ray_backend_writes_the_records_of_the_local_backend(tmp_path):
+    """A local Ray instance: the same records, bit for bit, as the local backend (two quick routes), resumed alike."""
+    ray = pytest.importorskip("ray")
+    keys = ("route", "town", "weather", "repetition", "length_m", "driven_m", "outside_lane_pct", "rc", "is", "ds", "status", "infractions")
+
+    def records(backend, name, routes=None):
+        results = evaluate(EvalConfig(agent="expert", suite="quick", routes=routes, workers=2, backend=backend, out=str(tmp_path / name)),
+                           progress=False)
+        return [{k: r[k] for k in keys} for r in results["routes"]], results
+
+    try:
+        local, _ = records("local", "local", routes=[0, 2])
+        on_ray, results = records("ray", "ray", routes=[0, 2])
+        assert json.dumps(on_ray) == json.dumps(local) and len(local) == 2
+        assert "--backend ray" in results["command"]
+        # resume: a folder holding one finished route drives only the other on Ray
+        records("local", "partial", routes=[0])
+        lines = (tmp_path / "partial" / "records.jsonl").read_text().splitlines()
+        resumed, _ = records("ray", "partial", routes=[0, 2])
+        assert json.dumps(resumed) == json.dumps(local)
+        assert (tmp_path / "partial" / "records.jsonl").read_text().splitlines()[:1] == lines
+    finally:
+        ray.shutdown()
+    with pytest.raises(ValueError, match="backend"):
+        evaluate(EvalConfig(agent="expert", suite="quick", backend="dask", out=str(tmp_path / "bad")), progress=False)

@@ -21,6 +21,11 @@ summary) is rewritten atomically after each task. With ``trace``, the context of
 counted infraction and of each long standstill goes to ``trace.jsonl``
 (``cat_gym.benchmark.trace``), each route's entries just before its record (a kill
 between the two repeats that route's entries when the evaluation resumes).
+
+Backends: ``local`` (``workers`` spawned processes on this machine, or this process for
+one) and ``ray`` (``workers`` Ray actors on a local instance or a cluster, each handed
+batches of tasks; an actor lost with its node is replaced and its batch driven again).
+Both write the same records: a task's record depends on its seed and route alone.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.criteria.scoring import route_score_record, summarize
 from cat_gym.files import atomic_write_json
 
+BACKENDS = ("local", "ray")
 RECORDS = "records.jsonl"
 RESULTS = "results.json"
 META = "evaluation.json"
@@ -65,6 +71,12 @@ class EvalConfig:
     trace: bool = False
     """Write the context of each counted infraction to ``trace.jsonl`` (not part of the
     identity: the scores are the same with and without it)."""
+    backend: str = "local"
+    """``local``: ``workers`` processes on this machine; ``ray``: ``workers`` Ray actors, on a
+    local Ray instance or the cluster at ``ray_address`` (the same records either way)."""
+    ray_address: str | None = None
+    """``--backend ray``: the cluster to join (``auto``, ``ray://head:10001``); None: ``RAY_ADDRESS``
+    if set, else a local instance with ``workers`` CPUs."""
 
     def identity(self) -> dict:
         """What must match for a resumed evaluation to continue this one."""
@@ -191,6 +203,72 @@ class _Worker:
                 emit(record)
 
 
+def _run_processes(cfg: EvalConfig, todo: list, finish, unfinished: int) -> None:
+    """The local backend: ``cfg.workers`` spawned processes take tasks from a queue."""
+    ctx = multiprocessing.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    count = min(cfg.workers, len(todo))
+    for task in todo:
+        tasks.put(task)
+    for _ in range(count):
+        tasks.put(None)
+    processes = [ctx.Process(target=_worker_process, args=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace, tasks, results),
+                             daemon=True) for _ in range(count)]
+    for process in processes:
+        process.start()
+    try:
+        running = count
+        while running:
+            try:
+                record = results.get(timeout=10.0)
+            except queue.Empty:
+                if not any(process.is_alive() for process in processes):
+                    raise RuntimeError(f"the evaluation's workers died before the last of its {unfinished} route(s) finished: "
+                                       "run the same command again to resume") from None
+                continue
+            if record is None:
+                running -= 1
+            else:
+                finish(record)
+    finally:
+        for process in processes:
+            process.join(timeout=5)
+            if process.is_alive():
+                process.terminate()
+
+
+class RayRouteWorker:
+    """A Ray actor's body (``--backend ray``): one agent and its envs, driving the tasks it is handed."""
+
+    def __init__(self, agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool):
+        import cat_gym  # noqa: F401  (registers the ids in the actor's process)
+        from policies.agents import make_agent
+
+        self.worker = _Worker(make_agent(agent, checkpoint, agent_kwargs), trace)
+
+    def slots(self) -> int:
+        return self.worker.slots
+
+    def run(self, tasks: list) -> list[dict]:
+        """The records of ``tasks``, driven in the worker's lockstep slots."""
+        records: list[dict] = []
+        pending = iter(tasks)
+        self.worker.run_all(lambda: next(pending, None), records.append)
+        return records
+
+
+def _run_ray(cfg: EvalConfig, agent, todo: list, finish) -> None:
+    """The Ray backend: ``cfg.workers`` actors, each handed batches of as many tasks as its agent
+    drives in lockstep, the next batch as soon as one comes back (``cat_gym.ray_backend``)."""
+    from cat_gym.ray_backend import map_unordered
+
+    size = int(getattr(agent, "forward_batch", 1)) if hasattr(type(agent), "act_batch") else 1
+    batches = [todo[i:i + size] for i in range(0, len(todo), size)]
+    for records in map_unordered(RayRouteWorker, (cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace), batches, cfg.workers,
+                                 cfg.ray_address):
+        for record in records:
+            finish(record)
+
 def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
     try:
         record = dict(env.score_record("failed"))
@@ -289,7 +367,8 @@ def eval_command(cfg: EvalConfig) -> str:
             + (f" --routes {','.join(str(i) for i in cfg.routes)}" if cfg.routes else "")
             + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "")
             + (f" --agent-kwargs {shlex.quote(json.dumps(cfg.agent_kwargs))}" if cfg.agent_kwargs else "")
-            + (" --trace" if cfg.trace else "") + f" --out {cfg.out}")
+            + (" --trace" if cfg.trace else "") + (f" --backend {cfg.backend}" if cfg.backend != "local" else "")
+            + (f" --ray-address {shlex.quote(cfg.ray_address)}" if cfg.ray_address else "") + f" --out {cfg.out}")
 
 
 def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
@@ -298,6 +377,8 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
         raise ValueError(f"repetitions must be >= 1, got {cfg.repetitions}")
     if cfg.workers < 1:
         raise ValueError(f"workers must be >= 1, got {cfg.workers}")
+    if cfg.backend not in BACKENDS:
+        raise ValueError(f"backend={cfg.backend!r} is invalid: expected one of {BACKENDS}")
     specs = get_suite(cfg.suite)
     if cfg.routes is not None:
         bad = [i for i in cfg.routes if not 0 <= i < len(specs)]
@@ -346,40 +427,13 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
         bar.update(1)
 
     if todo:
-        if cfg.workers == 1:
+        if cfg.backend == "ray":
+            _run_ray(cfg, agent, todo, finish)
+        elif cfg.workers == 1:
             pending = iter(todo)
             _Worker(agent, cfg.trace).run_all(lambda: next(pending, None), finish)
         else:
-            ctx = multiprocessing.get_context("spawn")
-            tasks, results = ctx.Queue(), ctx.Queue()
-            count = min(cfg.workers, len(todo))
-            for task in todo:
-                tasks.put(task)
-            for _ in range(count):
-                tasks.put(None)
-            processes = [ctx.Process(target=_worker_process, args=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace, tasks, results),
-                                     daemon=True) for _ in range(count)]
-            for process in processes:
-                process.start()
-            try:
-                running = count
-                while running:
-                    try:
-                        record = results.get(timeout=10.0)
-                    except queue.Empty:
-                        if not any(process.is_alive() for process in processes):
-                            raise RuntimeError(f"the evaluation's workers died with {len(wanted) - len(records)} route(s) unfinished: "
-                                               "run the same command again to resume") from None
-                        continue
-                    if record is None:
-                        running -= 1
-                    else:
-                        finish(record)
-            finally:
-                for process in processes:
-                    process.join(timeout=5)
-                    if process.is_alive():
-                        process.terminate()
+            _run_processes(cfg, todo, finish, len(wanted) - len(records))
     bar.close()
     meta["elapsed_s"] = round(previous_s + time.perf_counter() - started, 1)
     atomic_write_json(meta_path, {"identity": cfg.identity(), "config": asdict(cfg), "elapsed_s": meta["elapsed_s"]})

@@ -13,7 +13,8 @@ The weather changes every ``weather_every`` ticks (a name drawn from the route's
 seed), so one route's log shows several looks; the world and the BEV do not depend
 on it. Logs are named after the routes (``0123_Town05.h5``) and written atomically:
 killed and started again, a collection skips the routes whose file exists and
-redoes the one that was cut. A privileged driver runs in the base ``CatUrbanEnv``, which
+redoes the one that was cut. With ``backend="ray"`` the routes are driven by Ray actors
+(``cat_gym.ray_backend``) that send each log back to be written here. A privileged driver runs in the base ``CatUrbanEnv``, which
 renders no image (another driver in the env of its observation): observations are
 rendered from the logs when they are loaded.
 """
@@ -55,11 +56,18 @@ class CollectConfig:
     """With label "expert": probability that the expert's own action drives a segment."""
     mix_every: int = 20
     """With label "expert": ticks per segment of one driver."""
+    backend: str = "local"
+    """``local``: ``workers`` processes here; ``ray``: ``workers`` Ray actors (a local instance or the cluster at
+    ``ray_address``), each sending its logs back to be written into ``out`` here (no shared file system needed)."""
+    ray_address: str | None = None
+    """``--backend ray``: the cluster to join; None: ``RAY_ADDRESS`` if set, else a local instance."""
 
     def check(self) -> None:
         """Raise ValueError naming the first invalid setting."""
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.backend not in ("local", "ray"):
+            raise ValueError(f"backend={self.backend!r} is invalid: expected 'local' or 'ray'")
         if self.label not in (None, "expert"):
             raise ValueError(f"label={self.label!r} is invalid: expected None or 'expert'")
         if self.label == "expert" and self.agent in ("expert", "expert_plan"):
@@ -85,6 +93,8 @@ def command_line(cfg: CollectConfig) -> str:
             text += f" --mix-every {cfg.mix_every}"
     if cfg.weather_every != CollectConfig.weather_every:
         text += f" --weather-every {cfg.weather_every}"
+    if cfg.backend != "local":
+        text += f" --backend {cfg.backend}" + (f" --ray-address {cfg.ray_address}" if cfg.ray_address else "")
     if cfg.routes is not None:
         parts, routes, k = [], sorted(set(cfg.routes)), 0
         while k < len(routes):
@@ -184,12 +194,42 @@ def _init(cfg: CollectConfig) -> None:
     _COLLECTOR = _Collector(cfg)
 
 
-def _run(task) -> dict:
+def _run(task, collector: _Collector | None = None) -> dict:
     spec, out, seed, weather_every = task
     try:
-        return _COLLECTOR.run(spec, out, seed, weather_every)
+        return (collector or _COLLECTOR).run(spec, out, seed, weather_every)
     except Exception as exc:  # one broken route does not stop the collection
         return {"route": spec.name, "error": f"{type(exc).__name__}: {exc}", "ticks": 0, "bytes": 0, "seconds": 0.0}
+
+
+class RayCollector:
+    """A Ray actor's body (``--backend ray``): drives a route into a temporary folder and returns
+    its record and the log's bytes, which the caller writes into ``out``."""
+
+    def __init__(self, cfg: CollectConfig):
+        import cat_gym  # noqa: F401
+
+        self.collector = _Collector(cfg)
+
+    def run(self, task) -> tuple[dict, bytes | None]:
+        import tempfile
+
+        spec, _, seed, weather_every = task
+        with tempfile.TemporaryDirectory() as tmp:
+            record = _run((spec, tmp, seed, weather_every), self.collector)
+            path = Path(tmp) / log_name(spec)
+            return record, (path.read_bytes() if "error" not in record and path.exists() else None)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    import os
+
+    tmp = path.with_name(path.name + ".partial")
+    with tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
@@ -218,7 +258,14 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
 
     if todo:
         _COLLECTOR = _Collector(cfg)  # here, so that a wrong agent fails at once rather than in the workers
-        if cfg.workers == 1:
+        if cfg.backend == "ray":
+            from cat_gym.ray_backend import map_unordered
+
+            for record, data in map_unordered(RayCollector, (cfg,), todo, cfg.workers, cfg.ray_address):
+                if data is not None:
+                    _write_atomic(out / record["file"], data)
+                finish(record)
+        elif cfg.workers == 1:
             for task in todo:
                 finish(_run(task))
         else:
