@@ -198,8 +198,12 @@ def test_train_resume_and_drive(tmp_path, monkeypatch):
     assert model.num_timesteps == 128 and meta["env_settings"]["bev_size"] == 64
     with pytest.raises(ValueError, match="other settings"):
         train_rl(RLTrainConfig(steps=192, **{**small, "gamma": 0.9}), progress=False)
-    agent = RLExpertAgent(checkpoint=str(out / "best.zip"))
-    results = evaluate(EvalConfig(agent="rl_expert", suite="quick", routes=[0], checkpoint=str(out / "best.zip"), out=str(tmp_path / "ev")),
+    from baselines.rl_expert.export import export
+
+    slim = export(out / "best.zip", tmp_path / "slim.zip")
+    assert slim.stat().st_size < 0.5 * (out / "best.zip").stat().st_size
+    agent = RLExpertAgent(checkpoint=str(slim))
+    results = evaluate(EvalConfig(agent="rl_expert", suite="quick", routes=[0], checkpoint=str(slim), out=str(tmp_path / "ev")),
                        progress=False)
     assert len(results["routes"]) == 1 and results["provenance"]["checkpoint_sha256"]
     assert agent.observation == "teacher"
