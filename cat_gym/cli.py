@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from cat_gym.benchmark.paper import add_parser as add_paper_parser
 from cat_gym.benchmark.table import add_parser as add_table_parser
 
 
@@ -199,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "local instance")
     co.set_defaults(func=_collect)
     add_table_parser(sub)
+    add_paper_parser(sub)
     return parser
 
 

@@ -1,0 +1,57 @@
+"""``cat-gym paper``: the plan of a table, running what is missing once, and the written tables."""
+
+import argparse
+import shutil
+from pathlib import Path
+
+import pytest
+
+import cat_gym.benchmark.paper as paper
+from cat_gym.benchmark.paper import Row
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def folders(tmp_path, monkeypatch):
+    monkeypatch.setattr(paper, "CANONICAL", tmp_path / "canonical")
+    monkeypatch.setattr(paper, "RUNS", tmp_path / "runs")
+    (tmp_path / "canonical").mkdir()
+    return tmp_path
+
+
+def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys):
+    shutil.copyfile(ROOT / "results/canonical/expert_longest6.json", folders / "canonical/expert_longest6.json")
+    assert paper.run_paper(argparse.Namespace(table="table1", dry_run=True, out=str(folders / "out"))) == 0
+    text = capsys.readouterr().out
+    assert "15 rows, 1 done" in text
+    assert "cat-gym train rl --out" in text and "cat-gym train teacher --data data/train" in text and "--bev-channels basic" in text
+    assert "cat-gym evaluate --agent teacher --suite longest6 --repetitions 3" in text
+    assert text.count("waits for cat-gym train student") == 6 and "waits for cat-gym train tcp" in text
+    assert not (folders / "out").exists() and not (folders / "runs").exists()
+    with pytest.raises(ValueError, match="unknown table"):
+        paper.plan("table4")
+
+
+def test_a_table_runs_its_missing_rows_once_then_writes_three_formats(folders, monkeypatch, capsys):
+    monkeypatch.setattr(paper, "SUITE", "quick")
+    monkeypatch.setattr(paper, "REPETITIONS", 1)
+    monkeypatch.setattr(paper, "TABLES", {"table1": [Row("expert", "Expert", 72.0, "expert"), Row("route_follower", "Route follower", None,
+                                                                                                   "route_follower"),
+                                                     Row("cat", "CaT", 58.36, "cat", waits="waits for cat-gym train student, not built yet")]})
+    args = argparse.Namespace(table="table1", dry_run=False, out=str(folders / "out"))
+    assert paper.run_paper(args) == 0
+    for name in ("expert", "route_follower"):
+        assert (folders / "canonical" / f"{name}_quick.json").is_file()
+    md = (folders / "out/table1.md").read_text()
+    assert "| Expert | " in md and "| 72.00 |" in md and "| Route follower | " in md
+    assert "CaT: waits for cat-gym train student" in md
+    follower = md.splitlines()[3]
+    assert follower.split("|")[6].strip().startswith(("-", "+"))  # the paired DS difference to the expert
+    assert "ds_mean" in (folders / "out/table1.csv").read_text() and r"\begin{tabular}" in (folders / "out/table1.tex").read_text()
+
+    def no_run(argv):
+        raise AssertionError(f"ran {argv} again")
+
+    monkeypatch.setattr("cat_gym.cli.main", no_run)
+    assert paper.run_paper(args) == 0
