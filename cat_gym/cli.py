@@ -7,6 +7,7 @@ import json
 import sys
 
 from cat_gym.benchmark.paper import add_parser as add_paper_parser
+from cat_gym.benchmark.report import add_parser as add_report_parser
 from cat_gym.benchmark.table import add_parser as add_table_parser
 
 
@@ -201,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     co.set_defaults(func=_collect)
     add_table_parser(sub)
     add_paper_parser(sub)
+    add_report_parser(sub)
     return parser
 
 

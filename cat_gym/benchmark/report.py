@@ -1,0 +1,215 @@
+"""``cat-gym report --out site/``: one static HTML page of the results, opened from disk.
+
+The page holds every table of ``cat-gym paper`` (the rows with canonical results; the
+missing ones listed), figures made here with matplotlib (the BEV's 21 channels as panels,
+the paper's Fig. 3; DS per canonical longest6 row with its spread over the repetitions;
+the RL expert's learning curve where a run has one), videos (the demo's, where it has
+been run, and the expert on a ``quick`` route filmed here) and the command behind each
+figure and table. Everything the page shows lies beside ``index.html``; nothing is
+fetched from elsewhere.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cat_gym.benchmark import paper
+
+FIGURES = "figures"
+
+
+@dataclass
+class ReportConfig:
+    out: str = "site"
+    video: bool = True
+    """Film the expert on a ``quick`` route for the page (about 10 s)."""
+    rl_run: str = "runs/rl_expert"
+    """A ``cat-gym train rl`` run whose ``curve.json`` is plotted (skipped when absent)."""
+
+
+def _savefig(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def figure_bev_channels(path: Path, route: int = 1) -> str:
+    """The 21 BEV channels of ``CatUrban-Teacher-v0`` 8 s into ``quick`` route ``route``, driven by the
+    expert, beside their colour picture. Returns the figure's caption."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cat_gym.benchmark.suites import get_suite
+    from cat_gym.sensors.bev import BEV_CHANNEL_NAMES
+    from cat_gym.sensors.colorize import colorize_bev
+    from policies.agents import load_agent
+
+    spec = get_suite("quick")[route]
+    env = gym.make("CatUrban-Teacher-v0", traffic="dense")
+    agent = load_agent("expert")
+    obs, _ = env.reset(seed=0, options={"route": spec.build_route()})
+    agent.reset(env)
+    for _ in range(80):
+        obs, *_ = env.step(agent.act(env, obs))
+    env.close()
+    bev = obs["bev"]
+    fig, axes = plt.subplots(4, 6, figsize=(12, 8.4))
+    for k, ax in enumerate(axes.flat):
+        ax.set_axis_off()
+        if k < len(BEV_CHANNEL_NAMES):
+            ax.imshow(bev[k], cmap="gray", vmin=0, vmax=255)
+            ax.set_title(BEV_CHANNEL_NAMES[k], fontsize=8)
+        elif k == len(BEV_CHANNEL_NAMES):
+            ax.imshow(colorize_bev(bev))
+            ax.set_title("colour (render)", fontsize=8)
+    fig.tight_layout()
+    _savefig(fig, path)
+    return f"The 21 BEV channels of CatUrban-Teacher-v0 (192 px, 5 px/m), 8 s into {spec.name} in dense traffic, the expert driving."
+
+
+def figure_ds_bars(path: Path) -> str | None:
+    """DS (mean and std over the repetitions) of every canonical longest6 row, as bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cat_gym.benchmark.table import load_results
+
+    rows = []
+    for file in sorted(paper.CANONICAL.glob(f"*_{paper.SUITE}.json")):
+        s = load_results(file)["summary"]
+        rows.append((file.stem.removesuffix(f"_{paper.SUITE}"), s["ds_mean"], s["ds_std"]))
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(rows)), 3.6))
+    ax.bar(range(len(rows)), [r[1] for r in rows], yerr=[r[2] for r in rows], capsize=4, color="#4c72b0")
+    ax.set_xticks(range(len(rows)), [r[0] for r in rows], rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel(f"DS on {paper.SUITE}")
+    ax.set_ylim(0, 100)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    _savefig(fig, path)
+    return f"DS of each canonical {paper.SUITE} row (results/canonical/): mean and std over the repetitions."
+
+
+def _film(path: Path) -> str:
+    from cat_gym.demo import DemoConfig, film
+
+    record = film(DemoConfig(out=str(path.parent), suite="quick", video_route=1, preset="cpu", max_steps=600), path.parent)
+    (path.parent / "demo.mp4").replace(path)
+    (path.parent / "score.json").unlink(missing_ok=True)
+    return (f"The expert's first 60 s on quick route 1 (CatUrban-Student-v0, cpu cameras): RC {record['rc']:.0f} %, "
+            f"{len(record['infractions'])} infraction(s).")
+
+
+def _md_table_to_html(md: str) -> str:
+    """A Markdown pipe table (and the lines after it) as HTML."""
+    lines = [line for line in md.strip().splitlines()]
+    rows = [line for line in lines if line.startswith("|")]
+    rest = [line for line in lines if line and not line.startswith("|")]
+    out = ["<table>"]
+    for k, line in enumerate(rows):
+        if k == 1:
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        tag = "th" if k == 0 else "td"
+        out.append("<tr>" + "".join(f"<{tag}>{html.escape(c)}</{tag}>" for c in cells) + "</tr>")
+    out.append("</table>")
+    out += [f"<p class='missing'>{html.escape(line)}</p>" for line in rest]
+    return "\n".join(out)
+
+
+PAGE = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>cat-gym results</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1100px; margin: 2em auto; line-height: 1.4; }}
+table {{ border-collapse: collapse; margin: 1em 0; }} th, td {{ border: 1px solid #bbb; padding: 3px 8px; text-align: right; }}
+th:first-child, td:first-child {{ text-align: left; }} code {{ background: #f3f3f3; padding: 1px 4px; }}
+img, video {{ max-width: 100%; }} .missing {{ color: #666; font-size: 90%; }}
+</style></head>
+<body>
+<h1>cat-gym results</h1>
+<p>Every table row is a canonical result (<code>results/canonical/</code>, each with its command and provenance);
+every figure was drawn by <code>{command}</code>.</p>
+{sections}
+<script>
+window.addEventListener("load", function () {{
+  var images = Array.prototype.slice.call(document.images);
+  document.body.setAttribute("data-images", images.length);
+  document.body.setAttribute("data-images-loaded", images.every(function (i) {{ return i.complete && i.naturalWidth > 0; }}));
+}});
+</script>
+</body></html>
+"""
+
+
+def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
+    """Write ``cfg.out/index.html`` and its figures and videos; returns the page's path."""
+    out = Path(cfg.out)
+    figures = out / FIGURES
+    figures.mkdir(parents=True, exist_ok=True)
+    sections: list[str] = []
+    command = "cat-gym report --out " + cfg.out + ("" if cfg.video else " --no-video")
+    for table in paper.TABLES:
+        md = paper.render(table, "markdown")
+        sections.append(f"<h2 id='{table}'>{table}</h2>\n<p><code>cat-gym paper {table}</code></p>\n{_md_table_to_html(md)}")
+    captions: list[tuple[str, str]] = []
+    captions.append((f"{FIGURES}/bev_channels.png", figure_bev_channels(figures / "bev_channels.png")))
+    bars = figure_ds_bars(figures / "ds_bars.png")
+    if bars:
+        captions.append((f"{FIGURES}/ds_bars.png", bars))
+    curve_path = Path(cfg.rl_run) / "curve.json"
+    if curve_path.is_file():
+        from baselines.rl_expert.train import plot_curve
+
+        curve = json.loads(curve_path.read_text())
+        plot_curve(curve["curve"], figures / "rl_expert_curve.png")
+        captions.append((f"{FIGURES}/rl_expert_curve.png", f"The RL expert's validation DS, RC and IS against environment steps "
+                                                            f"({curve['command']}; {curve_path})."))
+    sections.append("<h2>Figures</h2>\n" + "\n".join(
+        f"<figure><img src='{html.escape(src)}' alt='{html.escape(text)}'><figcaption>{html.escape(text)}</figcaption></figure>"
+        for src, text in captions))
+    videos: list[tuple[str, str]] = []
+    if cfg.video:
+        videos.append((f"{FIGURES}/expert_quick1.mp4", _film(figures / "expert_quick1.mp4")))
+    demo = Path("runs/demo/demo.mp4")
+    if demo.is_file():
+        shutil.copyfile(demo, figures / "demo.mp4")
+        videos.append((f"{FIGURES}/demo.mp4", "cat-gym demo: the expert on the quick suite (three cameras above the colour BEV)."))
+    if videos:
+        sections.append("<h2>Videos</h2>\n" + "\n".join(
+            f"<figure><video controls src='{html.escape(src)}'></video><figcaption>{html.escape(text)} "
+            f"<a href='{html.escape(src)}'>{html.escape(src)}</a></figcaption></figure>" for src, text in videos))
+    commands: list[Any] = sorted({json.loads(f.read_text()).get("command", "") for f in paper.CANONICAL.glob("*.json")} - {""})
+    sections.append("<h2>Commands of the canonical results</h2>\n<ul>" + "".join(f"<li><code>{html.escape(c)}</code></li>" for c in commands)
+                    + "</ul>")
+    page = out / "index.html"
+    page.write_text(PAGE.format(command=html.escape(command), sections="\n".join(sections)), encoding="utf-8")
+    if progress:
+        print(f"wrote {page} ({len(captions)} figures, {len(videos)} videos, {len(paper.TABLES)} tables)")
+    return page
+
+
+def add_parser(subparsers: Any):
+    parser = subparsers.add_parser("report", help="one static HTML page of the tables, figures and videos (opens from disk)")
+    parser.add_argument("--out", default="site", help="folder of index.html and its figures")
+    parser.add_argument("--no-video", dest="video", action="store_false", help="do not film the expert for the page")
+    parser.add_argument("--rl-run", default="runs/rl_expert", help="a cat-gym train rl run whose learning curve is drawn")
+    parser.set_defaults(func=run_report)
+    return parser
+
+
+def run_report(args) -> int:
+    build_report(ReportConfig(out=args.out, video=args.video, rl_run=args.rl_run))
+    return 0

@@ -1,0 +1,43 @@
+"""``cat-gym report``: the page holds every table and figure, and renders in a headless browser."""
+
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from cat_gym.benchmark.report import ReportConfig, build_report
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("report")
+    run = tmp / "rl"
+    run.mkdir()
+    curve = [{"steps": s, "ds": d, "rc": r, "is": i} for s, d, r, i in ((100000, 1.1, 8.1, 0.17), (200000, 6.0, 20.0, 0.4))]
+    (run / "curve.json").write_text(json.dumps({"command": "cat-gym train rl --out runs/rl_expert", "curve": curve}))
+    return build_report(ReportConfig(out=str(tmp / "site"), video=False, rl_run=str(run)), progress=False)
+
+
+def test_the_page_holds_every_table_figure_and_command(page):
+    text = page.read_text()
+    for table in ("table1", "table2", "table3", "table5", "table6"):
+        assert f"<h2 id='{table}'>" in text and f"cat-gym paper {table}" in text
+    assert "Expert (privileged rules)" in text and "Missing rows" in text
+    images = re.findall(r"<img src='([^']+)'", text)
+    assert set(images) == {"figures/bev_channels.png", "figures/ds_bars.png", "figures/rl_expert_curve.png"}
+    for src in images:
+        assert (page.parent / src).stat().st_size > 5000
+    assert "cat-gym evaluate --agent expert --suite longest6 --repetitions 3" in text
+    assert "http" not in text  # everything lies beside the page
+
+
+def test_the_page_renders_in_headless_chromium(page):
+    browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if browser is None:
+        pytest.skip("no Chromium on this machine (apt-get install chromium)")
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000", "--dump-dom",
+                          page.as_uri()], capture_output=True, text=True, timeout=120).stdout
+    assert 'data-images="3"' in dom and 'data-images-loaded="true"' in dom
+    assert dom.count("<table>") == 5 and "Expert (privileged rules)" in dom
