@@ -33,6 +33,17 @@ def test_the_page_holds_every_table_figure_and_command(page):
     assert "http" not in text  # everything lies beside the page
 
 
+def test_an_agent_is_filmed_and_one_without_its_checkpoint_is_left_out(tmp_path, monkeypatch):
+    from cat_gym.benchmark.report import film_agent
+
+    caption = film_agent("route_follower", tmp_path / "follower.mp4", ticks=30)
+    assert caption.startswith("route_follower on quick/0001") and (tmp_path / "follower.mp4").stat().st_size > 10000
+    import baselines.rl_expert.agent as rl_agent
+
+    monkeypatch.setattr(rl_agent, "SHIPPED_CHECKPOINT", tmp_path / "none.zip")
+    assert film_agent("rl_expert", tmp_path / "rl.mp4", ticks=30) is None and not (tmp_path / "rl.mp4").exists()
+
+
 def test_the_page_renders_in_headless_chromium(page):
     browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
     if browser is None:

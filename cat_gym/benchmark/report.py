@@ -3,9 +3,9 @@
 The page holds every table of ``cat-gym paper`` (the rows with canonical results; the
 missing ones listed), figures made here with matplotlib (the BEV's 21 channels as panels,
 the paper's Fig. 3; DS per canonical longest6 row with its spread over the repetitions;
-the RL expert's learning curve where a run has one), videos (the demo's, where it has
-been run, and the expert on a ``quick`` route filmed here) and the command behind each
-figure and table. Everything the page shows lies beside ``index.html``; nothing is
+the RL expert's learning curve where a run has one), videos (each agent of
+``FILMED_AGENTS`` on one ``quick`` route, filmed here, and the demo's where it has been
+run) and the command behind each figure and table. Everything the page shows lies beside ``index.html``; nothing is
 fetched from elsewhere.
 """
 
@@ -27,7 +27,7 @@ FIGURES = "figures"
 class ReportConfig:
     out: str = "site"
     video: bool = True
-    """Film the expert on a ``quick`` route for the page (about 10 s)."""
+    """Film each agent of ``FILMED_AGENTS`` that has a checkpoint on one ``quick`` route (about 20 s each)."""
     rl_run: str = "runs/rl_expert"
     """A ``cat-gym train rl`` run whose ``curve.json`` is plotted (skipped when absent)."""
 
@@ -103,14 +103,43 @@ def figure_ds_bars(path: Path) -> str | None:
     return f"DS of each canonical {paper.SUITE} row (results/canonical/): mean and std over the repetitions."
 
 
-def _film(path: Path) -> str:
-    from cat_gym.demo import DemoConfig, film
+FILMED_AGENTS = ("expert", "teacher", "rl_expert")
+"""Agents the page films on one route, each with its shipped checkpoint (skipped when it has none)."""
+FILM_ROUTE, FILM_TICKS = 1, 600
 
-    record = film(DemoConfig(out=str(path.parent), suite="quick", video_route=1, preset="cpu", max_steps=600), path.parent)
-    (path.parent / "demo.mp4").replace(path)
-    (path.parent / "score.json").unlink(missing_ok=True)
-    return (f"The expert's first 60 s on quick route 1 (CatUrban-Student-v0, cpu cameras): RC {record['rc']:.0f} %, "
-            f"{len(record['infractions'])} infraction(s).")
+
+def film_agent(name: str, path: Path, route: int = FILM_ROUTE, ticks: int = FILM_TICKS) -> str | None:
+    """An mp4 of agent ``name`` driving ``quick`` route ``route`` for at most ``ticks`` ticks (the
+    colour BEV of its env's ``render``); its caption, or None when the agent cannot be loaded
+    (a learned agent without its checkpoint)."""
+    import importlib
+
+    from cat_gym.benchmark.evaluate import ENV_CLASSES
+    from cat_gym.benchmark.suites import get_suite
+    from cat_gym.video import VideoWriter
+    from policies.agents import load_agent
+
+    try:
+        agent = load_agent(name)
+    except FileNotFoundError:
+        return None
+    spec = get_suite("quick")[route]
+    module, cls = ENV_CLASSES[agent.observation].split(":")
+    env = getattr(importlib.import_module(module), cls)(render_mode="rgb_array", traffic=spec.traffic,
+                                                        **dict(getattr(agent, "env_settings", {}) or {}))
+    obs, _ = env.reset(seed=0, options={"route": spec.build_route(), "weather": spec.weather, "scenarios": spec.scenarios})
+    agent.reset(env)
+    video = VideoWriter(path, fps=env.metadata["render_fps"], scale=2)
+    info: dict = {}
+    for _ in range(ticks):
+        video.write(env.render())
+        obs, _, terminated, truncated, info = env.step(agent.act(env, obs))
+        if terminated or truncated:
+            break
+    video.close()
+    env.close()
+    return (f"{name} on {spec.name}, at most {ticks // 10} s (seed 0): route completion {info.get('route_completion', 0.0):.0f} %, "
+            f"{len(info.get('infractions', []))} infraction(s).")
 
 
 def _md_table_to_html(md: str) -> str:
@@ -182,7 +211,10 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         for src, text in captions))
     videos: list[tuple[str, str]] = []
     if cfg.video:
-        videos.append((f"{FIGURES}/expert_quick1.mp4", _film(figures / "expert_quick1.mp4")))
+        for name in FILMED_AGENTS:
+            caption = film_agent(name, figures / f"{name}_quick{FILM_ROUTE}.mp4")
+            if caption:
+                videos.append((f"{FIGURES}/{name}_quick{FILM_ROUTE}.mp4", caption))
     demo = Path("runs/demo/demo.mp4")
     if demo.is_file():
         shutil.copyfile(demo, figures / "demo.mp4")
@@ -204,7 +236,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 def add_parser(subparsers: Any):
     parser = subparsers.add_parser("report", help="one static HTML page of the tables, figures and videos (opens from disk)")
     parser.add_argument("--out", default="site", help="folder of index.html and its figures")
-    parser.add_argument("--no-video", dest="video", action="store_false", help="do not film the expert for the page")
+    parser.add_argument("--no-video", dest="video", action="store_false", help="do not film the agents for the page")
     parser.add_argument("--rl-run", default="runs/rl_expert", help="a cat-gym train rl run whose learning curve is drawn")
     parser.set_defaults(func=run_report)
     return parser
