@@ -4,8 +4,10 @@ workers their envs without loading torch or SB3."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Any, ClassVar
+
+from cat_gym.training.config import PresetConfig, check_int, check_number
 
 SPEED_SCALE_MPS = 10.0
 """The state vector holds the speed divided by this."""
@@ -45,7 +47,7 @@ steps/s, and SB3's one process per env far more), 1,024 steps per update, 3 epoc
 
 
 @dataclass
-class RLTrainConfig:
+class RLTrainConfig(PresetConfig):
     """Settings of ``cat-gym train rl`` (SB3 PPO on CatUrban-Teacher-v0 with Roach's reward and endings)."""
 
     out: str = "runs/rl_expert"
@@ -103,52 +105,26 @@ class RLTrainConfig:
     RUN_ONLY: ClassVar[tuple[str, ...]] = ("out", "steps", "val_every", "val_routes_per_town", "workers", "threads", "fresh")
     """Fields a resumed run may change."""
 
-    def resolved(self) -> RLTrainConfig:
-        """A copy with every None taken from the preset, checked (ValueError names the field)."""
-        if self.preset not in self.SCHEDULE_PRESETS:
-            raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(self.SCHEDULE_PRESETS)}")
-        values = asdict(self)
-        for key, value in self.SCHEDULE_PRESETS[self.preset].items():
-            if values.get(key) is None:
-                values[key] = value
-        cfg = RLTrainConfig(**values)
-        cfg.check()
-        return cfg
-
     def check(self) -> None:
         from cat_gym.envs.settings import TRAFFIC_LEVELS
 
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
-            raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
+        check_int("workers", self.workers, minimum=0)
         for key in ("steps", "envs", "n_steps", "batch_size", "epochs", "val_every", "val_routes_per_town", "threads"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{key} must be a positive integer, got {value!r}")
+            check_int(key, getattr(self, key))
         if self.envs * self.n_steps < self.batch_size:
             raise ValueError(f"envs x n_steps ({self.envs * self.n_steps}) must be at least batch_size ({self.batch_size})")
         for key in ("lr", "max_lateral_m", "blocked_s", "clip_range", "vf_coef", "max_grad_norm"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"{key} must be a number > 0, got {value!r}")
+            check_number(key, getattr(self, key), above=0.0)
         for key in ("gamma", "gae_lambda"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:
-                raise ValueError(f"{key} must be in (0, 1], got {value!r}")
-        if not isinstance(self.ent_coef, (int, float)) or self.ent_coef < 0:
-            raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef!r}")
-        if self.target_kl is not None and not self.target_kl > 0:
-            raise ValueError(f"target_kl must be > 0 or None, got {self.target_kl!r}")
-        if not isinstance(self.beta_offset, (int, float)) or self.beta_offset < 0:
-            raise ValueError(f"beta_offset must be >= 0, got {self.beta_offset!r}")
+            check_number(key, getattr(self, key), above=0.0, at_most=1.0)
+        check_number("ent_coef", self.ent_coef, at_least=0.0)
+        check_number("beta_offset", self.beta_offset, at_least=0.0)
+        if self.target_kl is not None:
+            check_number("target_kl", self.target_kl, above=0.0)
         bad = [t for t in self.traffic_levels() if t not in TRAFFIC_LEVELS]
         if bad or not self.traffic_levels():
             raise ValueError(f"traffic must be comma-separated levels of {TRAFFIC_LEVELS}, got {self.traffic!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        check_int("seed", self.seed, minimum=0)
 
     def traffic_levels(self) -> list[str]:
         return [t.strip() for t in self.traffic.split(",") if t.strip()]
-
-    def identity(self) -> dict[str, Any]:
-        """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in self.RUN_ONLY}

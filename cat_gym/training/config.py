@@ -125,8 +125,52 @@ def command_line(prefix: str, cfg: Any, reference: Any, always: Iterable[str] = 
 PRECISIONS = ("fp32", "bf16")
 
 
+def check_int(key: str, value: Any, minimum: int = 1) -> None:
+    """ValueError naming ``key`` unless ``value`` is an integer (not a bool) of at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{key} must be " + ("a positive integer" if minimum == 1 else f"an integer >= {minimum}") + f", got {value!r}")
+
+
+def check_number(key: str, value: Any, above: float | None = None, at_least: float | None = None, at_most: float | None = None) -> None:
+    """ValueError naming ``key`` unless ``value`` is a real number (not a bool) ``> above``, ``>= at_least``, ``<= at_most``."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and (above is None or value > above) \
+        and (at_least is None or value >= at_least) and (at_most is None or value <= at_most)
+    if not ok:
+        bounds = [f"> {above}"] * (above is not None) + [f">= {at_least}"] * (at_least is not None) + [f"<= {at_most}"] * (at_most is not None)
+        raise ValueError(f"{key} must be a number {' and '.join(bounds)}, got {value!r}")
+
+
+class PresetConfig:
+    """What every training config shares, whatever its trainer (the one trainer's ``TrainConfig``,
+    SB3's ``RLTrainConfig``): fields left None take ``SCHEDULE_PRESETS[preset]`` (``resolved``, which
+    also runs the config's ``check``), and a resumed run must share every field but ``RUN_ONLY``
+    (``identity``). Subclasses are dataclasses with a ``preset`` field."""
+
+    SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {}
+    RUN_ONLY: ClassVar[tuple[str, ...]] = ()
+
+    def resolved(self):
+        """A copy with every None taken from the preset, checked (ValueError names the field)."""
+        if self.preset not in self.SCHEDULE_PRESETS:
+            raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(self.SCHEDULE_PRESETS)}")
+        values = asdict(self)
+        for key, value in self.SCHEDULE_PRESETS[self.preset].items():
+            if values.get(key) is None:
+                values[key] = value
+        cfg = dataclasses.replace(self, **values)
+        cfg.check()
+        return cfg
+
+    def check(self) -> None:
+        """Raise ValueError naming the first invalid setting (called on a resolved config)."""
+
+    def identity(self) -> dict[str, Any]:
+        """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self.RUN_ONLY}
+
+
 @dataclass
-class TrainConfig:
+class TrainConfig(PresetConfig):
     """Settings every trainer shares; None takes the value of the agent's ``SCHEDULE_PRESETS[preset]``."""
 
     data: str = "data/train"
@@ -175,22 +219,10 @@ class TrainConfig:
     RUN_ONLY: ClassVar[tuple[str, ...]] = ("data", "out", "val_data", "epochs", "workers", "threads", "log_every", "fresh")
     """Fields a resumed run may change: where things are, how long, how fast (data identity is checked by its hash)."""
 
-    def resolved(self):
-        """A copy with every None taken from the preset, checked (ValueError names the field)."""
-        if self.preset not in self.SCHEDULE_PRESETS:
-            raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(self.SCHEDULE_PRESETS)}")
-        values = asdict(self)
-        for key, value in self.SCHEDULE_PRESETS[self.preset].items():
-            if values.get(key) is None:
-                values[key] = value
-        cfg = dataclasses.replace(self, **values)
-        cfg.check()
-        return cfg
-
     def check(self) -> None:
         """Raise ValueError naming the first invalid setting (called on a resolved config)."""
         for key in ("epochs", "batch_size", "lr_step_epochs", "log_every"):
-            _positive_int(key, getattr(self, key))
+            check_int(key, getattr(self, key))
         for key in ("workers", "threads"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -209,12 +241,3 @@ class TrainConfig:
             raise ValueError(f"precision={self.precision!r} is invalid: expected one of {PRECISIONS}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-
-    def identity(self) -> dict[str, Any]:
-        """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self.RUN_ONLY}
-
-
-def _positive_int(key: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{key} must be a positive integer, got {value!r}")
