@@ -17,7 +17,12 @@ def page(tmp_path_factory):
     run.mkdir()
     curve = [{"steps": s, "ds": d, "rc": r, "is": i} for s, d, r, i in ((100000, 1.1, 8.1, 0.17), (200000, 6.0, 20.0, 0.4))]
     (run / "curve.json").write_text(json.dumps({"command": "cat-gym train rl --out runs/rl_expert", "curve": curve}))
-    return build_report(ReportConfig(out=str(tmp / "site"), video=False, rl_run=str(run)), progress=False)
+    teacher = tmp / "teacher"
+    teacher.mkdir()
+    history = [{"epoch": e, "train_total": 1.0 / e, "val_loss_total": 1.1 / e, "val_ade_m": 0.8 / e} for e in (1, 2, 3)]
+    (teacher / "history.json").write_text(json.dumps(history))
+    return build_report(ReportConfig(out=str(tmp / "site"), video=False, rl_run=str(run), train_runs=f"{teacher},{tmp / 'absent'}"),
+                        progress=False)
 
 
 def test_the_page_holds_every_table_figure_and_command(page):
@@ -26,7 +31,7 @@ def test_the_page_holds_every_table_figure_and_command(page):
         assert f"<h2 id='{table}'>" in text and f"cat-gym paper {table}" in text
     assert "Expert (privileged rules)" in text and "Missing rows" in text
     images = re.findall(r"<img src='([^']+)'", text)
-    assert set(images) == {"figures/bev_channels.png", "figures/ds_bars.png", "figures/rl_expert_curve.png"}
+    assert set(images) == {"figures/bev_channels.png", "figures/ds_bars.png", "figures/rl_expert_curve.png", "figures/training_curves.png"}
     for src in images:
         assert (page.parent / src).stat().st_size > 5000
     assert "cat-gym evaluate --agent expert --suite longest6 --repetitions 3" in text
@@ -50,5 +55,5 @@ def test_the_page_renders_in_headless_chromium(page):
         pytest.skip("no Chromium on this machine (apt-get install chromium)")
     dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000", "--dump-dom",
                           page.as_uri()], capture_output=True, text=True, timeout=120).stdout
-    assert 'data-images="3"' in dom and 'data-images-loaded="true"' in dom
+    assert 'data-images="4"' in dom and 'data-images-loaded="true"' in dom
     assert dom.count("<table>") == 5 and "Expert (privileged rules)" in dom

@@ -3,7 +3,7 @@
 The page holds every table of ``cat-gym paper`` (the rows with canonical results; the
 missing ones listed), figures made here with matplotlib (the BEV's 21 channels as panels,
 the paper's Fig. 3; DS per canonical longest6 row with its spread over the repetitions;
-the RL expert's learning curve where a run has one), videos (each agent of
+the RL expert's learning curve and the one trainer's curves where runs have them), videos (each agent of
 ``FILMED_AGENTS`` on one ``quick`` route, filmed here, and the demo's where it has been
 run) and the command behind each figure and table. Everything the page shows lies beside ``index.html``; nothing is
 fetched from elsewhere.
@@ -30,6 +30,8 @@ class ReportConfig:
     """Film each agent of ``FILMED_AGENTS`` that has a checkpoint on one ``quick`` route (about 20 s each)."""
     rl_run: str = "runs/rl_expert"
     """A ``cat-gym train rl`` run whose ``curve.json`` is plotted (skipped when absent)."""
+    train_runs: str = "runs/teacher_full,runs/teacher_dagger1"
+    """Runs of the one trainer (comma separated) whose ``history.json`` is plotted (absent ones skipped)."""
 
 
 def _savefig(fig, path: Path) -> None:
@@ -142,6 +144,32 @@ def film_agent(name: str, path: Path, route: int = FILM_ROUTE, ticks: int = FILM
             f"{len(info.get('infractions', []))} infraction(s).")
 
 
+def figure_training_curves(path: Path, runs: dict[str, Path]) -> str | None:
+    """Training and validation loss and validation ADE per epoch of the one trainer's runs
+    (``history.json`` of each run folder in ``runs``: label -> folder; absent ones skipped)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    histories = {label: json.loads((folder / "history.json").read_text()) for label, folder in runs.items()
+                 if (folder / "history.json").is_file()}
+    histories = {label: h for label, h in histories.items() if h}
+    if not histories:
+        return None
+    fig, (loss, ade) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for label, history in histories.items():
+        epochs = [e["epoch"] for e in history]
+        line, = loss.plot(epochs, [e["train_total"] for e in history], "o-", label=f"{label} train")
+        loss.plot(epochs, [e["val_loss_total"] for e in history], "s--", color=line.get_color(), label=f"{label} val")
+        ade.plot(epochs, [e["val_ade_m"] for e in history], "o-", color=line.get_color(), label=label)
+    loss.set_xlabel("epoch"), loss.set_ylabel("loss"), loss.legend(fontsize=7), loss.grid(alpha=0.3)
+    ade.set_xlabel("epoch"), ade.set_ylabel("validation ADE (m)"), ade.legend(fontsize=7), ade.grid(alpha=0.3)
+    fig.tight_layout()
+    _savefig(fig, path)
+    return "Training curves of " + ", ".join(f"{label} ({runs[label]})" for label in histories) + ": loss per epoch and validation ADE."
+
+
 def _md_table_to_html(md: str) -> str:
     """A Markdown pipe table (and the lines after it) as HTML."""
     lines = [line for line in md.strip().splitlines()]
@@ -206,6 +234,10 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         plot_curve(curve["curve"], figures / "rl_expert_curve.png")
         captions.append((f"{FIGURES}/rl_expert_curve.png", f"The RL expert's validation DS, RC and IS against environment steps "
                                                             f"({curve['command']}; {curve_path})."))
+    runs = {Path(r).name: Path(r) for r in cfg.train_runs.split(",") if r.strip()}
+    curves = figure_training_curves(figures / "training_curves.png", runs)
+    if curves:
+        captions.append((f"{FIGURES}/training_curves.png", curves))
     sections.append("<h2>Figures</h2>\n" + "\n".join(
         f"<figure><img src='{html.escape(src)}' alt='{html.escape(text)}'><figcaption>{html.escape(text)}</figcaption></figure>"
         for src, text in captions))
@@ -238,10 +270,11 @@ def add_parser(subparsers: Any):
     parser.add_argument("--out", default="site", help="folder of index.html and its figures")
     parser.add_argument("--no-video", dest="video", action="store_false", help="do not film the agents for the page")
     parser.add_argument("--rl-run", default="runs/rl_expert", help="a cat-gym train rl run whose learning curve is drawn")
+    parser.add_argument("--train-runs", default=ReportConfig.train_runs, help="runs of cat-gym train (comma separated) whose curves are drawn")
     parser.set_defaults(func=run_report)
     return parser
 
 
 def run_report(args) -> int:
-    build_report(ReportConfig(out=args.out, video=args.video, rl_run=args.rl_run))
+    build_report(ReportConfig(out=args.out, video=args.video, rl_run=args.rl_run, train_runs=args.train_runs))
     return 0
