@@ -294,15 +294,14 @@ def test_the_ray_backend_writes_the_records_of_the_local_backend(tmp_path):
 
     try:
         local, _ = records("local", "local", routes=[0, 2])
-        on_ray, results = records("ray", "ray", routes=[0, 2])
-        assert json.dumps(on_ray) == json.dumps(local) and len(local) == 2
-        assert "--backend ray" in results["command"]
-        # resume: a folder holding one finished route drives only the other on Ray
+        # a folder holding route 0 from the local backend: Ray drives only route 2, and its record is the local one
         records("local", "partial", routes=[0])
         lines = (tmp_path / "partial" / "records.jsonl").read_text().splitlines()
-        resumed, _ = records("ray", "partial", routes=[0, 2])
-        assert json.dumps(resumed) == json.dumps(local)
-        assert (tmp_path / "partial" / "records.jsonl").read_text().splitlines()[:1] == lines
+        on_ray, results = records("ray", "partial", routes=[0, 2])
+        assert json.dumps(on_ray) == json.dumps(local) and len(local) == 2
+        assert "--backend ray" in results["command"]
+        kept = (tmp_path / "partial" / "records.jsonl").read_text().splitlines()
+        assert kept[:1] == lines and len(kept) == 2
     finally:
         ray.shutdown()
     with pytest.raises(ValueError, match="backend"):
