@@ -218,3 +218,48 @@ def test_load_refuses_files_that_are_not_rl_expert_zips(tmp_path):
         load_rl_expert(junk)
     with pytest.raises(FileNotFoundError):
         load_rl_expert(tmp_path / "missing.zip")
+
+
+def test_exploration_marks_the_steps_before_an_ending_and_pulls_the_policy_towards_the_suggestion(monkeypatch):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import baselines.rl_expert.exploration as exploration
+    from baselines.rl_expert.exploration import ExplorationRolloutBuffer, RoachPPO, exploration_kl
+    from baselines.rl_expert.train import _env_fn
+
+    space = spaces.Dict({"state": spaces.Box(-1.0, 1.0, (3,), np.float32)})
+    buffer = ExplorationRolloutBuffer(8, space, spaces.Box(-1.0, 1.0, (2,), np.float32), n_envs=2)
+    monkeypatch.setattr(exploration, "EXPLORATION_STEPS", 3)
+    buffer.pos = 5
+    buffer.mark(1, "blocked")
+    buffer.mark(0, "completed")  # no suggestion for a success
+    assert buffer.explore_mask[:, 1, 1].tolist() == [0, 0, 0, 1, 1, 1, 0, 0] and buffer.explore_mask[:, :, 0].sum() == 0
+    assert buffer.explore_mask[:, 0].sum() == 0 and buffer.explore_alpha[4, 1, 1] == 2.5
+
+    torch.manual_seed(0)
+    env = DummyVecEnv([_env_fn("cpu", "empty", i, 3.5, 0.3) for i in range(2)])  # blocked after 0.3 s under 0.1 m/s: early and often
+    model = RoachPPO(BetaPolicy, env, n_steps=64, batch_size=128, n_epochs=10, learning_rate=1e-3, ent_coef=0.0, vf_coef=0.0, exploration_coef=5.0,
+                     seed=0, device="cpu", policy_kwargs={"features_extractor_kwargs": {}, "net_arch": [32]} | _small_extractor())
+    model.learn(128)
+    assert model.rollout_buffer.explore_mask[:, 1].sum() > 0 and model.rollout_buffer.explore_mask[:, 0].sum() == 0  # blocked: acceleration
+
+    def kl() -> float:
+        with torch.no_grad():
+            values = []
+            for data, alpha, beta, mask in model.rollout_buffer.get(128):
+                model.policy.get_distribution(data.observations)
+                values.append(float(exploration_kl(model.policy.action_dist, alpha, beta, mask)))
+            return float(np.mean(values))
+
+    before = kl()
+    for _ in range(3):
+        model.train()
+    assert kl() < 0.5 * before
+    env.close()
+
+
+def _small_extractor() -> dict:
+    from baselines.rl_expert.model import RoachCNN
+
+    return {"features_extractor_class": RoachCNN, "features_extractor_kwargs": {"convs": ((4, 3, 4), (8, 3, 4)), "state_dims": (8,),
+                                                                                 "fc_dims": (32,)}}

@@ -82,6 +82,9 @@ class RLTrainConfig(PresetConfig):
     """Gradient norm clipping (Roach: 0.5)."""
     target_kl: float | None = None
     """Stop an update's epochs early once the approximate KL exceeds this (Roach: 0.01; None: never)."""
+    exploration_coef: float = 0.0
+    """Weight of Roach's exploration term (KL to a suggested Beta over the 100 steps before a failure ending; Roach:
+    0.05; 0: plain PPO)."""
     beta_offset: float = 1.0
     """Added to softplus of each Beta concentration (1: unimodal Betas; 0: Roach's parameterisation)."""
     traffic: str = "regular,dense"
@@ -118,6 +121,7 @@ class RLTrainConfig(PresetConfig):
         for key in ("gamma", "gae_lambda"):
             check_number(key, getattr(self, key), above=0.0, at_most=1.0)
         check_number("ent_coef", self.ent_coef, at_least=0.0)
+        check_number("exploration_coef", self.exploration_coef, at_least=0.0)
         check_number("beta_offset", self.beta_offset, at_least=0.0)
         if self.target_kl is not None:
             check_number("target_kl", self.target_kl, above=0.0)

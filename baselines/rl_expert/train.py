@@ -3,7 +3,8 @@
 * Envs: ``cfg.envs`` envs over ``cfg.workers`` processes (``GroupedSubprocVecEnv``), each a
   ``make_rl_env`` of the preset with the traffic levels of ``cfg.traffic`` in turn, its own
   route generator and seed.
-* Policy: ``BetaPolicy`` with the ``RoachCNN`` features extractor of the preset.
+* Policy: ``BetaPolicy`` with the ``RoachCNN`` features extractor of the preset; with
+  ``exploration_coef`` > 0 the algorithm is ``exploration.RoachPPO`` (Roach's exploration term).
 * Run folder ``cfg.out``: ``last.zip`` (written atomically at least every minute and at
   every validation), ``best.zip`` (the best validation DS so far), ``curve.json`` and
   ``curve.png`` (DS, RC and IS of each validation against environment steps),
@@ -69,11 +70,17 @@ def ppo_kwargs(cfg: RLTrainConfig) -> dict[str, Any]:
 
 def new_model(cfg: RLTrainConfig, env, tensorboard_log: str | None = None):
     """A fresh PPO with the Beta policy of a resolved config, carrying its ``cat_gym`` metadata."""
-    from stable_baselines3 import PPO
-
     from baselines.rl_expert.distribution import BetaPolicy
 
-    model = PPO(BetaPolicy, env, tensorboard_log=tensorboard_log, verbose=0, **ppo_kwargs(cfg))
+    kwargs = ppo_kwargs(cfg)
+    if cfg.exploration_coef > 0:
+        from baselines.rl_expert.exploration import RoachPPO
+
+        model = RoachPPO(BetaPolicy, env, tensorboard_log=tensorboard_log, verbose=0, exploration_coef=cfg.exploration_coef, **kwargs)
+    else:
+        from stable_baselines3 import PPO
+
+        model = PPO(BetaPolicy, env, tensorboard_log=tensorboard_log, verbose=0, **kwargs)
     model.cat_gym = {"kind": KIND, "preset": cfg.preset, "env_settings": env_settings(cfg.preset), "config": asdict(cfg)}
     return model
 
@@ -234,7 +241,10 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
     started = time.perf_counter()
     try:
         if resume:
-            model = PPO.load(str(last), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
+            algorithm = PPO
+            if cfg.exploration_coef > 0:
+                from baselines.rl_expert.exploration import RoachPPO as algorithm
+            model = algorithm.load(str(last), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
             model.cat_gym["config"] = asdict(cfg)
         else:
             model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
