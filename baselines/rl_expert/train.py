@@ -9,8 +9,8 @@
   every validation), ``best.zip`` (the best validation DS so far), ``curve.json`` and
   ``curve.png`` (DS, RC and IS of each validation against environment steps),
   ``val/STEPS/`` (each validation's ``cat-gym evaluate`` results), ``tensorboard/``
-  (SB3's ``rollout/``, ``train/`` and ``time/`` scalars, ``val/ds``, ``val/rc``, ``val/is``,
-  ``perf/steps_per_s``), ``run.json`` (the config) and ``summary.json``.
+  (SB3's ``rollout/``, ``train/`` and ``time/`` scalars, ``rollout/ended_ENDING``: the share of
+  a rollout's episodes that ended so, ``val/ds``, ``val/rc``, ``val/is``, ``perf/steps_per_s``), ``run.json`` (the config) and ``summary.json``.
 * Resume: rerunning the same command continues from ``last.zip`` (PPO's step count, weights
   and optimiser; the rollout in progress is collected again), to ``cfg.steps`` in total.
 * Validation: every ``cfg.val_every`` steps ``cat-gym evaluate --agent rl_expert`` drives the
@@ -156,11 +156,21 @@ def _callback(cfg: RLTrainConfig, out: Path, curve: list[dict], progress: bool):
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.num_timesteps - self.bar.n)
+            for info, done in zip(self.locals.get("infos", ()), self.locals.get("dones", ())):
+                if done:
+                    ending = info.get("rl_ending", "truncated")
+                    self.endings[ending] = self.endings.get(ending, 0) + 1
             if self.model.num_timesteps >= self.next_val:
                 self.run_validation()
             return True
 
+        def _on_rollout_start(self) -> None:
+            self.endings: dict[str, int] = {}
+
         def _on_rollout_end(self) -> None:
+            total = sum(self.endings.values())
+            for ending, count in self.endings.items():  # how this rollout's episodes ended
+                self.logger.record(f"rollout/ended_{ending}", count / total)
             elapsed = time.perf_counter() - self.t0
             if elapsed > 0:
                 self.logger.record("perf/steps_per_s", (self.model.num_timesteps - self.steps0) / elapsed)
