@@ -263,3 +263,11 @@ def _small_extractor() -> dict:
 
     return {"features_extractor_class": RoachCNN, "features_extractor_kwargs": {"convs": ((4, 3, 4), (8, 3, 4)), "state_dims": (8,),
                                                                                  "fc_dims": (32,)}}
+
+
+def test_a_run_made_before_a_setting_existed_resumes_while_that_setting_keeps_its_default():
+    cfg = RLTrainConfig().resolved()
+    old = {k: v for k, v in json.loads(json.dumps(cfg.identity())).items() if k != "exploration_coef"}
+    assert cfg.matches(old) and cfg.matches(json.loads(json.dumps(cfg.identity())))
+    assert not RLTrainConfig(exploration_coef=0.05).resolved().matches(old)
+    assert not RLTrainConfig(gamma=0.9).resolved().matches(old) and not cfg.matches(None)

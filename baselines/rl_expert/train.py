@@ -240,7 +240,7 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
     resume = last.is_file()
     if resume:
         previous = json.loads(run_path.read_text()).get("identity") if run_path.is_file() else None
-        if previous != json.loads(json.dumps(cfg.identity())):
+        if not cfg.matches(previous):
             raise ValueError(f"{out} holds an RL run with other settings ({previous}); pass --fresh to start over or use another --out")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(run_path, {"identity": cfg.identity(), "config": asdict(cfg), "command": train_command(cfg)})

@@ -168,6 +168,18 @@ class PresetConfig:
         """What a resumed run must share with the run in ``out``: every field but ``RUN_ONLY``."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self.RUN_ONLY}
 
+    def matches(self, previous: dict[str, Any] | None) -> bool:
+        """Whether a run whose recorded identity is ``previous`` may be resumed with this config: the
+        same identity, except that a field added since (absent from ``previous``) must hold its default."""
+        if previous is None:
+            return False
+        current = json.loads(json.dumps(self.identity()))
+        defaults = {f.name: f.default for f in dataclasses.fields(self) if f.default is not dataclasses.MISSING}
+        added = [k for k in current if k not in previous]
+        if any(k not in defaults or current[k] != json.loads(json.dumps(defaults[k])) for k in added):
+            return False
+        return {k: v for k, v in current.items() if k not in added} == previous
+
 
 @dataclass
 class TrainConfig(PresetConfig):
