@@ -271,3 +271,27 @@ def test_a_run_made_before_a_setting_existed_resumes_while_that_setting_keeps_it
     assert cfg.matches(old) and cfg.matches(json.loads(json.dumps(cfg.identity())))
     assert not RLTrainConfig(exploration_coef=0.05).resolved().matches(old)
     assert not RLTrainConfig(gamma=0.9).resolved().matches(old) and not cfg.matches(None)
+
+
+def test_every_sb3_path_sees_the_same_bev():
+    """SB3's predict and value paths preprocess the BEV (uint8 / 255) before the extractor, its rollout and
+    update paths hand it raw: both must give the same distribution and value."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines.rl_expert.train import _env_fn
+
+    torch.manual_seed(0)
+    env = DummyVecEnv([_env_fn("cpu", "regular", 1, 3.5, 90.0)])
+    from stable_baselines3 import PPO
+
+    model = PPO(BetaPolicy, env, n_steps=8, batch_size=8, device="cpu", policy_kwargs=_small_extractor())
+    obs = env.reset()
+    tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
+    assert tensors["bev"].dtype == torch.uint8 and tensors["bev"].max() > 0
+    actions = torch.tensor([[0.1, -0.2]])
+    with torch.no_grad():
+        values, log_prob, _ = model.policy.evaluate_actions(tensors, actions)  # the update's path (raw uint8)
+        dist = model.policy.get_distribution(tensors)  # predict's path (preprocessed)
+        torch.testing.assert_close(dist.log_prob(actions), log_prob)
+        torch.testing.assert_close(model.policy.predict_values(tensors), values)
+    env.close()

@@ -52,7 +52,7 @@ class RoachCNN(BaseFeaturesExtractor):
     over a float batch (PPO's update ran 1.6x faster on two cores)."""
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``obs["bev"]``: the BEV's raw values (0..255; uint8 or float), ``obs["state"]``."""
+        """``obs["bev"]``: the stored uint8 BEV (0..255), or a float one SB3 has already divided by 255."""
         if self.cnn[0].weight.is_contiguous():
             # channels_last convolutions train 1.6-2x faster on a CPU; switched on the first pass, after
             # SB3's orthogonal initialisation (which needs the standard layout)
@@ -60,7 +60,11 @@ class RoachCNN(BaseFeaturesExtractor):
         bev = obs["bev"]
         if not bev.is_contiguous(memory_format=torch.channels_last):
             bev = bev.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)  # the channels-last layout, in uint8
-        bev = bev.float().mul_(1.0 / 255.0)
+        if bev.dtype == torch.uint8:
+            bev = bev.float().mul_(1.0 / 255.0)
+        # else SB3 has preprocessed it already (divided by 255): its ActorCriticPolicy.get_distribution and
+        # predict_values call the base class's extract_features, past BetaPolicy's raw path
+        bev = bev.float()
         return self.fc(torch.cat([self.cnn(bev), self.state_mlp(obs["state"].float())], dim=1))
 
 
