@@ -16,15 +16,14 @@ from pathlib import Path
 def export(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     """Write ``dst``: the PPO zip ``src`` with an empty optimiser state and no last observations."""
     from baselines.rl_expert.agent import load_rl_expert
+    from baselines.rl_expert.train import atomic_save
 
     model, _ = load_rl_expert(src)
     policy = model.policy
     policy.optimizer = type(policy.optimizer)(policy.parameters(), **policy.optimizer.defaults)
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(dst.stem + ".tmp.zip")
-    model.save(str(tmp), exclude=["_last_obs", "_last_original_obs", "_last_episode_starts", "ep_info_buffer", "ep_success_buffer"])
-    os.replace(tmp, dst)
+    atomic_save(model, dst, exclude=["_last_obs", "_last_original_obs", "_last_episode_starts", "ep_info_buffer", "ep_success_buffer"])
     return dst
 
 

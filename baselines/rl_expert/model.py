@@ -62,9 +62,8 @@ class RoachCNN(BaseFeaturesExtractor):
             bev = bev.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)  # the channels-last layout, in uint8
         if bev.dtype == torch.uint8:
             bev = bev.float().mul_(1.0 / 255.0)
-        # else SB3 has preprocessed it already (divided by 255): its ActorCriticPolicy.get_distribution and
-        # predict_values call the base class's extract_features, past BetaPolicy's raw path
-        bev = bev.float()
+        # else SB3 has divided it by 255 already: its ActorCriticPolicy.get_distribution and predict_values
+        # call the base class's extract_features, past BetaPolicy's raw path
         return self.fc(torch.cat([self.cnn(bev), self.state_mlp(obs["state"].float())], dim=1))
 
 

@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import asdict
@@ -28,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from baselines.rl_expert.config import RLTrainConfig, env_settings
-from cat_gym.files import atomic_write_json
+from cat_gym.files import atomic_path, atomic_write_json
 
 __all__ = ["RLTrainConfig", "train_rl"]
 
@@ -85,11 +84,10 @@ def new_model(cfg: RLTrainConfig, env, tensorboard_log: str | None = None):
     return model
 
 
-def atomic_save(model, path: Path) -> None:
+def atomic_save(model, path: Path, exclude: list[str] | None = None) -> None:
     """``model.save`` to ``path`` through a temporary file (a crash leaves the old file whole)."""
-    tmp = path.with_name(path.stem + ".tmp.zip")
-    model.save(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path, ".zip") as tmp:  # SB3 adds .zip to a name without it
+        model.save(str(tmp), exclude=exclude)
 
 
 def validate(cfg: RLTrainConfig, checkpoint: Path, out: Path) -> dict:
@@ -97,13 +95,12 @@ def validate(cfg: RLTrainConfig, checkpoint: Path, out: Path) -> dict:
     (resumable in ``out``); returns the suite summary with ``steps`` and ``wall_s``."""
     import torch
 
-    from baselines.rl_expert.env import val_positions
     from cat_gym.benchmark.evaluate import EvalConfig, evaluate
 
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
     try:
-        results = evaluate(EvalConfig(agent="rl_expert", suite="train", routes=val_positions(cfg.val_routes_per_town), checkpoint=str(checkpoint),
+        results = evaluate(EvalConfig(agent="rl_expert", suite="train", routes=_positions(cfg), checkpoint=str(checkpoint),
                                       out=str(out), workers=1, seed=cfg.seed), progress=False)
     finally:
         torch.set_num_threads(threads)
@@ -131,10 +128,9 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     ax.legend(loc="lower right")
     ax.set_title("rl_expert learning curve")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp)
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _callback(cfg: RLTrainConfig, out: Path, curve: list[dict], progress: bool):
@@ -196,9 +192,8 @@ def _callback(cfg: RLTrainConfig, out: Path, curve: list[dict], progress: bool):
             atomic_write_json(out / "curve.json", {"command": train_command(cfg), "val_positions": _positions(cfg), "curve": curve})
             plot_curve(curve, out / "curve.png")
             if entry["ds"] > best:
-                tmp = out / "best.tmp.zip"
-                shutil.copyfile(folder / "model.zip", tmp)
-                os.replace(tmp, out / "best.zip")
+                with atomic_path(out / "best.zip") as tmp:
+                    shutil.copyfile(folder / "model.zip", tmp)
             for key in ("ds", "rc", "is"):
                 self.logger.record(f"val/{key}", entry[key])
             self.logger.dump(steps)

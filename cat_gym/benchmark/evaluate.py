@@ -101,6 +101,11 @@ def make_agent_env(agent, traffic: str):
     return getattr(importlib.import_module(module), cls)(traffic=traffic, **dict(getattr(agent, "env_settings", {}) or {}))
 
 
+def lockstep_slots(agent) -> int:
+    """Routes a worker drives in lockstep with ``agent``: its ``forward_batch`` if it has ``act_batch``, else 1."""
+    return int(getattr(agent, "forward_batch", 1)) if hasattr(type(agent), "act_batch") else 1
+
+
 class _Drive:
     """One route under way in a worker: its task, env, agent and trace."""
 
@@ -118,7 +123,7 @@ class _Worker:
         self.agent = agent
         self.envs: dict[tuple, Any] = {}
         self.trace = trace
-        self.slots = int(getattr(self.agent, "forward_batch", 1)) if hasattr(type(self.agent), "act_batch") else 1
+        self.slots = lockstep_slots(agent)
 
     def env_for(self, spec: RouteSpec, slot: int = 0):
         key = (slot, spec.traffic)
@@ -262,7 +267,7 @@ def _run_ray(cfg: EvalConfig, agent, todo: list, finish) -> None:
     drives in lockstep, the next batch as soon as one comes back (``cat_gym.ray_backend``)."""
     from cat_gym.ray_backend import map_unordered
 
-    size = int(getattr(agent, "forward_batch", 1)) if hasattr(type(agent), "act_batch") else 1
+    size = lockstep_slots(agent)
     batches = [todo[i:i + size] for i in range(0, len(todo), size)]
     for records in map_unordered(RayRouteWorker, (cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace), batches, cfg.workers,
                                  cfg.ray_address):

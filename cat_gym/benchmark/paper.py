@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import html
 import io
 import json
 import shutil
@@ -237,8 +238,8 @@ def table_rows(table: str) -> list[dict[str, Any]]:
 
 
 def render(table: str, fmt: str) -> str:
-    """The table in ``markdown``, ``csv`` or ``latex``, the rows still missing listed after it
-    (Markdown and LaTeX)."""
+    """The table in ``markdown``, ``csv``, ``latex`` or ``html`` (the results page's), the rows
+    still missing listed after it (all but CSV)."""
     rows = table_rows(table)
     open_loop = TABLES[table][0].open_loop
     if open_loop:
@@ -275,10 +276,12 @@ def render(table: str, fmt: str) -> str:
                 writer.writerow([r["label"], s["ds_mean"], s["ds_std"], s["rc_mean"], s["rc_std"], s["is_mean"], s["is_std"],
                                  "" if r["paper_ds"] is None else r["paper_ds"], p.get("mean", ""), p.get("se", "")])
         return buf.getvalue()
-    pm = " ± " if fmt == "markdown" else r" $\pm$ "
+    pm = r" $\pm$ " if fmt == "latex" else " ± "
 
     def cell(c) -> str:
         text = f"{c[0]}{pm}{c[1]}" if isinstance(c, tuple) else c
+        if fmt == "html":
+            return html.escape(text)
         return latex_escape(text) if fmt == "latex" and not isinstance(c, tuple) else text
 
     waits = [f"{row.label}: {row.waits or 'not evaluated yet (cat-gym paper ' + table + ' runs it)'}" for row in missing]
@@ -295,7 +298,14 @@ def render(table: str, fmt: str) -> str:
         if waits:
             lines.append("% missing rows: " + "; ".join(waits))
         return "\n".join(lines) + "\n"
-    raise ValueError(f"unknown format {fmt!r}; expected markdown, csv or latex")
+    if fmt == "html":
+        lines = ["<table>", "<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
+        lines += ["<tr>" + "".join(f"<td>{cell(c)}</td>" for c in cells) + "</tr>" for cells in body]
+        lines.append("</table>")
+        if waits:
+            lines.append("<p class='missing'>" + html.escape("Missing rows: " + "; ".join(waits) + ".") + "</p>")
+        return "\n".join(lines) + "\n"
+    raise ValueError(f"unknown format {fmt!r}; expected markdown, csv, latex or html")
 
 
 def run_paper(args: argparse.Namespace) -> int:

@@ -170,23 +170,6 @@ def figure_training_curves(path: Path, runs: dict[str, Path]) -> str | None:
     return "Training curves of " + ", ".join(f"{label} ({runs[label]})" for label in histories) + ": loss per epoch and validation ADE."
 
 
-def _md_table_to_html(md: str) -> str:
-    """A Markdown pipe table (and the lines after it) as HTML."""
-    lines = [line for line in md.strip().splitlines()]
-    rows = [line for line in lines if line.startswith("|")]
-    rest = [line for line in lines if line and not line.startswith("|")]
-    out = ["<table>"]
-    for k, line in enumerate(rows):
-        if k == 1:
-            continue
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        tag = "th" if k == 0 else "td"
-        out.append("<tr>" + "".join(f"<{tag}>{html.escape(c)}</{tag}>" for c in cells) + "</tr>")
-    out.append("</table>")
-    out += [f"<p class='missing'>{html.escape(line)}</p>" for line in rest]
-    return "\n".join(out)
-
-
 PAGE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>cat-gym results</title>
 <style>
@@ -219,8 +202,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     sections: list[str] = []
     command = "cat-gym report --out " + cfg.out + ("" if cfg.video else " --no-video")
     for table in paper.TABLES:
-        md = paper.render(table, "markdown")
-        sections.append(f"<h2 id='{table}'>{table}</h2>\n<p><code>cat-gym paper {table}</code></p>\n{_md_table_to_html(md)}")
+        sections.append(f"<h2 id='{table}'>{table}</h2>\n<p><code>cat-gym paper {table}</code></p>\n{paper.render(table, 'html')}")
     captions: list[tuple[str, str]] = []
     captions.append((f"{FIGURES}/bev_channels.png", figure_bev_channels(figures / "bev_channels.png")))
     bars = figure_ds_bars(figures / "ds_bars.png")

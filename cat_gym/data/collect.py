@@ -224,12 +224,12 @@ class RayCollector:
 def _write_atomic(path: Path, data: bytes) -> None:
     import os
 
-    tmp = path.with_name(path.name + ".partial")
-    with tmp.open("wb") as f:
+    from cat_gym.files import atomic_path
+
+    with atomic_path(path, ".partial") as tmp, tmp.open("wb") as f:  # a kill leaves a .partial, swept at the next start
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
