@@ -94,14 +94,17 @@ class ResNet(nn.Module):
         depth: ``resnet10``, ``resnet18`` or ``resnet34``.
         stem_pool: keep the 3x3 stride-2 max pool after a ``conv7`` stem.
         stem: ``conv7`` or ``patch4`` (``STEMS``).
+        stages: how many of the four stages to build (the student's image encoder keeps
+            the first three: strides 4, 8 and 16).
 
     ``forward(x)`` on ``(B, in_channels, H, W)`` returns the four stage outputs
     ``[(B, w, H/s, W/s), (B, 2w, H/2s, W/2s), (B, 4w, H/4s, W/4s), (B, 8w, H/8s, W/8s)]``
     with ``w = base_width`` and ``s = 4`` with the stem pool or the ``patch4`` stem, 2 for
-    ``conv7`` without the pool (sizes round up).
+    ``conv7`` without the pool (sizes round up); the first ``stages`` of them.
     """
 
-    def __init__(self, in_channels: int, base_width: int = 64, depth: str = "resnet18", stem_pool: bool = True, stem: str = "conv7"):
+    def __init__(self, in_channels: int, base_width: int = 64, depth: str = "resnet18", stem_pool: bool = True, stem: str = "conv7",
+                 stages: int = 4):
         super().__init__()
         if depth not in RESNET_BLOCKS:
             raise ValueError(f"depth={depth!r} is invalid: expected one of {tuple(RESNET_BLOCKS)}")
@@ -111,7 +114,9 @@ class ResNet(nn.Module):
             raise ValueError(f"base_width must be a positive integer, got {base_width!r}")
         if stem not in STEMS:
             raise ValueError(f"stem={stem!r} is invalid: expected one of {STEMS}")
-        self.widths = tuple(base_width * 2**k for k in range(4))
+        if isinstance(stages, bool) or stages not in (1, 2, 3, 4):
+            raise ValueError(f"stages must be 1, 2, 3 or 4, got {stages!r}")
+        self.widths = tuple(base_width * 2**k for k in range(stages))
         if stem == "patch4":
             layers: list[nn.Module] = [PatchStem(in_channels, base_width)]
         else:
@@ -120,14 +125,14 @@ class ResNet(nn.Module):
         if stem_pool and stem == "conv7":
             layers.append(nn.MaxPool2d(3, stride=2, padding=1))
         self.stem = nn.Sequential(*layers)
-        stages = []
+        built = []
         channels = base_width
         for k, (blocks, width) in enumerate(zip(RESNET_BLOCKS[depth], self.widths)):
             stride = 1 if k == 0 else 2
             layers = [BasicBlock(channels, width, stride)] + [BasicBlock(width, width) for _ in range(blocks - 1)]
-            stages.append(nn.Sequential(*layers))
+            built.append(nn.Sequential(*layers))
             channels = width
-        self.stages = nn.ModuleList(stages)
+        self.stages = nn.ModuleList(built)
         for m in self.modules():
             if isinstance(m, nn.Conv2d) or (isinstance(m, nn.Linear) and isinstance(self.stem[0], PatchStem)):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")

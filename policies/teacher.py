@@ -288,7 +288,37 @@ class WaypointHead(nn.Module):
         return first.permute(2, 1, 0, 3), torch.stack(refined).permute(0, 3, 2, 1, 4)
 
 
-class Teacher(nn.Module):
+class PlannerParts:
+    """What follows the BEV features in the teacher, and in the student shaped like it (a mixin of an ``nn.Module``).
+
+    ``build_planner(cfg, bev_dim)`` adds the speed and goal MLPs, the fusing layer, the
+    six-branch ``WaypointHead``, the command head and (``cfg.brake_head``) the brake
+    classifier, reading the widths of ``cfg`` (any config with ``TeacherConfig``'s planner
+    fields); ``plan(bev_map, speed, goal)`` runs them on the last BEV feature map (B, C, h, w),
+    averaged over space, and returns the ``forward`` dict of ``Teacher`` without ``features``.
+    """
+
+    def build_planner(self, cfg, bev_dim: int) -> None:
+        self.speed_mlp = nn.Sequential(nn.Linear(1, cfg.speed_dim), nn.ReLU(inplace=True), nn.Linear(cfg.speed_dim, cfg.speed_dim), nn.ReLU(inplace=True))
+        self.goal_mlp = nn.Sequential(nn.Linear(2, cfg.goal_dim), nn.ReLU(inplace=True), nn.Linear(cfg.goal_dim, cfg.goal_dim), nn.ReLU(inplace=True))
+        self.fuse = nn.Sequential(nn.Linear(bev_dim + cfg.speed_dim + cfg.goal_dim, cfg.hidden_dim), nn.ReLU(inplace=True))
+        self.head = WaypointHead(cfg)
+        self.command_head = nn.Linear(cfg.hidden_dim, NUM_COMMANDS)
+        self.brake_mlp = (nn.Sequential(nn.Linear(bev_dim, cfg.hidden_dim), nn.ReLU(inplace=True), nn.Linear(cfg.hidden_dim, 1))
+                          if cfg.brake_head else None)
+
+    def plan(self, bev_map: torch.Tensor, speed: torch.Tensor, goal: torch.Tensor) -> dict[str, Any]:
+        pooled = bev_map.mean(dim=(2, 3))
+        feature = self.fuse(torch.cat([pooled, self.speed_mlp(speed / SPEED_SCALE_MPS), self.goal_mlp(goal / POSITION_SCALE_M)], dim=1))
+        first, refinements = self.head(feature, goal)
+        out = {"waypoints": refinements[-1], "first_pass": first, "refinements": refinements,
+               "command_logits": self.command_head(feature), "embedding": feature}
+        if self.brake_mlp is not None:
+            out["brake_logit"] = self.brake_mlp(pooled).squeeze(1)
+        return out
+
+
+class Teacher(PlannerParts, nn.Module):
     """CaT's privileged teacher (see the module docstring).
 
     ``forward(bev, speed, goal)``:
@@ -317,14 +347,7 @@ class Teacher(nn.Module):
         cfg = self.cfg
         # channels-last convolutions train about 1.7 times faster on CPU (oneDNN's preferred layout)
         self.backbone = ResNet(cfg.in_channels, cfg.base_width, cfg.depth, stem_pool=cfg.stem_pool, stem=cfg.stem).to(memory_format=torch.channels_last)
-        bev_dim = self.backbone.widths[-1]
-        self.speed_mlp = nn.Sequential(nn.Linear(1, cfg.speed_dim), nn.ReLU(inplace=True), nn.Linear(cfg.speed_dim, cfg.speed_dim), nn.ReLU(inplace=True))
-        self.goal_mlp = nn.Sequential(nn.Linear(2, cfg.goal_dim), nn.ReLU(inplace=True), nn.Linear(cfg.goal_dim, cfg.goal_dim), nn.ReLU(inplace=True))
-        self.fuse = nn.Sequential(nn.Linear(bev_dim + cfg.speed_dim + cfg.goal_dim, cfg.hidden_dim), nn.ReLU(inplace=True))
-        self.head = WaypointHead(cfg)
-        self.command_head = nn.Linear(cfg.hidden_dim, NUM_COMMANDS)
-        self.brake_mlp = (nn.Sequential(nn.Linear(bev_dim, cfg.hidden_dim), nn.ReLU(inplace=True), nn.Linear(cfg.hidden_dim, 1))
-                          if cfg.brake_head else None)
+        self.build_planner(cfg, self.backbone.widths[-1])
 
     def feature_shapes(self) -> list[tuple[int, int, int]]:
         """(C, H, W) of the three feature maps ``forward`` returns, for this config's BEV size."""
@@ -359,14 +382,7 @@ class Teacher(nn.Module):
     def forward(self, bev: torch.Tensor, speed: torch.Tensor, goal: torch.Tensor) -> dict[str, Any]:
         x, speed, goal = self._check_inputs(bev, speed, goal)
         stages = self.backbone(x)
-        pooled = stages[-1].mean(dim=(2, 3))
-        feature = self.fuse(torch.cat([pooled, self.speed_mlp(speed / SPEED_SCALE_MPS), self.goal_mlp(goal / POSITION_SCALE_M)], dim=1))
-        first, refinements = self.head(feature, goal)
-        out = {"waypoints": refinements[-1], "first_pass": first, "refinements": refinements,
-               "command_logits": self.command_head(feature), "features": stages[1:], "embedding": feature}
-        if self.brake_mlp is not None:
-            out["brake_logit"] = self.brake_mlp(pooled).squeeze(1)
-        return out
+        return {**self.plan(stages[-1], speed, goal), "features": stages[1:]}
 
 
 def select_command(per_command: torch.Tensor, command: torch.Tensor) -> torch.Tensor:

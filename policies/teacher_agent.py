@@ -129,18 +129,21 @@ class TeacherAgent:
 
     name = "teacher"
     observation = "teacher"
+    input_keys: tuple[str, ...] = ("bev",)
+    """The observation keys the model reads before speed and goal (its ``forward``'s first arguments)."""
+    shipped_checkpoint = SHIPPED_CHECKPOINT
+    train_hint = "cat-gym train teacher --data data/train --preset cpu --bev-channels full --out runs/teacher"
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  brake_threshold: float | None = 0.5, forward_batch: int = 16):
         from cat_gym.training.common import set_threads
 
-        path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
+        path = Path(checkpoint) if checkpoint is not None else self.shipped_checkpoint
         if not path.is_file():
             if checkpoint is None:
-                raise FileNotFoundError(f"the shipped teacher checkpoint {path} is not there yet: train one with "
-                                        "`cat-gym train teacher --data data/train --preset cpu --bev-channels full --out runs/teacher` "
-                                        "and pass --checkpoint runs/teacher/best.pt (or copy that file to the path above)")
-            raise FileNotFoundError(f"no teacher checkpoint at {path}")
+                raise FileNotFoundError(f"the shipped {self.name} checkpoint {path} is not there yet: train one with "
+                                        f"`{self.train_hint}` and pass --checkpoint with its best.pt (or copy that file to the path above)")
+            raise FileNotFoundError(f"no {self.name} checkpoint at {path}")
         if brake_threshold is not None and (isinstance(brake_threshold, bool) or not isinstance(brake_threshold, (int, float))
                                             or not brake_threshold >= 0.0):
             raise ValueError(f"brake_threshold={brake_threshold!r} is invalid: expected a probability >= 0 (or None to ignore the classifier)")
@@ -150,12 +153,17 @@ class TeacherAgent:
         self.forward_batch = forward_batch
         set_threads(threads)
         self.checkpoint = str(path)
-        self.model, _ = load_teacher(path)
+        self.model, _ = self.load_model(path)
         self.config = self.model.cfg
         self.env_settings: dict[str, Any] = self.config.env_settings()
         self._controller_kwargs = dict(controller or {})
         self.controller = WaypointController(**self._controller_kwargs)
         self.info: dict[str, Any] = {}
+
+    @staticmethod
+    def load_model(path: str | os.PathLike):
+        """(model in eval mode, checkpoint dict) of ``path``."""
+        return load_teacher(path)
 
     def dataset_settings(self) -> dict[str, Any]:
         """``SceneLogDataset`` arguments rendering this agent's observation (open-loop evaluation)."""
@@ -180,10 +188,11 @@ class TeacherAgent:
 
     @torch.no_grad()
     def predict_waypoints(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """(B, 10, 2) ego-frame waypoints of each sample's command from a batch of ``bev``, ``speed``, ``goal``, ``command``."""
+        """(B, 10, 2) ego-frame waypoints of each sample's command from a batch of the model's ``input_keys``, ``speed``,
+        ``goal`` and ``command``."""
         from policies.teacher import select_command
 
-        out = self.model(torch.as_tensor(batch["bev"]), torch.as_tensor(batch["speed"]), torch.as_tensor(batch["goal"]))
+        out = self.model(*(torch.as_tensor(batch[key]) for key in self.input_keys), torch.as_tensor(batch["speed"]), torch.as_tensor(batch["goal"]))
         return select_command(out["waypoints"], torch.as_tensor(batch["command"]))
 
     def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
@@ -194,18 +203,21 @@ class TeacherAgent:
     def act_batch(cls, agents: Sequence[TeacherAgent], observations: Sequence[Mapping[str, Any]]) -> list[np.ndarray]:
         """One forward pass of the (shared) model for every agent's observation, then each
         agent's own control: the same actions as ``act`` on each alone (``forward_batch``)."""
+        keys = cls.input_keys
         for obs in observations:
-            if obs is None or "bev" not in obs:
-                raise ValueError("the teacher agent needs the teacher observation (bev, goal, command, speed) of CatUrban-Teacher-v0")
+            if obs is None or any(key not in obs for key in keys):
+                raise ValueError(f"the {cls.name} agent needs the observation keys {', '.join(keys)}, goal, command and speed "
+                                 f"(the {cls.observation} observation)")
         model, size = agents[0].model, agents[0].forward_batch
         if len(observations) > size:
             raise ValueError(f"{len(observations)} observations for a forward batch of {size}")
-        first = np.asarray(observations[0]["bev"])
-        bev = np.zeros((size, *first.shape), first.dtype)
+        inputs = {key: np.zeros((size, *np.shape(observations[0][key])), np.asarray(observations[0][key]).dtype) for key in keys}
         speed, goal = np.zeros((size, 1), np.float32), np.zeros((size, 2), np.float32)
         for k, obs in enumerate(observations):
-            bev[k], speed[k], goal[k] = obs["bev"], np.asarray(obs["speed"], np.float32).reshape(1), np.asarray(obs["goal"], np.float32).reshape(2)
-        out = model(torch.from_numpy(bev), torch.from_numpy(speed), torch.from_numpy(goal))
+            for key in keys:
+                inputs[key][k] = obs[key]
+            speed[k], goal[k] = np.asarray(obs["speed"], np.float32).reshape(1), np.asarray(obs["goal"], np.float32).reshape(2)
+        out = model(*(torch.from_numpy(inputs[key]) for key in keys), torch.from_numpy(speed), torch.from_numpy(goal))
         commands = [int(obs["command"]) for obs in observations]
         waypoints = out["waypoints"][torch.arange(len(commands)), torch.as_tensor(commands)].numpy().astype(np.float64)
         command_probs = torch.sigmoid(out["command_logits"][: len(commands)]).numpy()

@@ -564,9 +564,7 @@ def test_the_agent_drives_a_quick_route_end_to_end(tmp_path):
 
 
 def test_without_the_shipped_checkpoint_the_error_says_how_to_make_it(tmp_path, monkeypatch, capsys):
-    import policies.teacher_agent
-
-    monkeypatch.setattr(policies.teacher_agent, "SHIPPED_CHECKPOINT", tmp_path / "teacher_cpu_full.pt")
+    monkeypatch.setattr(TeacherAgent, "shipped_checkpoint", tmp_path / "teacher_cpu_full.pt")
     with pytest.raises(FileNotFoundError, match="cat-gym train teacher"):
         TeacherAgent()
     assert main(["evaluate", "--agent", "teacher", "--suite", "quick", "--workers", "2", "--out", str(tmp_path / "ev")]) == 2
@@ -574,7 +572,7 @@ def test_without_the_shipped_checkpoint_the_error_says_how_to_make_it(tmp_path, 
 
 
 def test_train_names_the_kinds_not_implemented_yet(capsys):
-    assert main(["train", "student"]) == 2
+    assert main(["train", "tcp"]) == 2
     assert "not implemented yet" in capsys.readouterr().err
     assert main(["evaluate", "--agent", "teacher", "--open-loop"]) == 2
     assert "--data" in capsys.readouterr().err

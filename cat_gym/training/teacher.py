@@ -36,13 +36,10 @@ KIND = "teacher"
 
 
 @dataclass
-class TeacherTrainConfig(TrainConfig):
-    """Settings of ``cat-gym train teacher`` (the shared ones: ``TrainConfig``)."""
+class SceneLogTrainConfig(TrainConfig):
+    """Settings of a trainer that learns from expert scene logs (the teacher, the student): which ticks it draws and how
+    it augments them (the shared ones: ``TrainConfig``)."""
 
-    out: str = "runs/teacher"
-    """Run folder: best.pt, last.pt, tensorboard/, history.json, summary.json; rerun the same command to resume."""
-    bev_channels: str = "full"
-    """BEV channel set, the privileged rows of CaT's Table 1: basic, history, forecast, full."""
     sample_chunk: int | None = None
     """Samples are drawn in random blocks of this many consecutive ticks, 32 blocks interleaved (None: the preset's)."""
     keep_stationary: float = 0.3
@@ -66,6 +63,35 @@ class TeacherTrainConfig(TrainConfig):
     speed_dropout: float = 0.5
     """Share of the training samples whose speed input reads 0, so that a speed of 0 says little and the BEV decides
     whether to go."""
+
+    def check(self) -> None:
+        super().check()
+        from cat_gym.data.scene_log import WAYPOINT_COUNT
+
+        if isinstance(self.pose_lead_back, bool) or not isinstance(self.pose_lead_back, int) or not 1 <= self.pose_lead_back <= WAYPOINT_COUNT:
+            raise ValueError(f"pose_lead_back must be a waypoint number in 1..{WAYPOINT_COUNT}, got {self.pose_lead_back!r}")
+        for key in ("sample_chunk", "turn_repeat"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{key} must be a positive integer, got {value!r}")
+        for key in ("keep_stationary", "pose_fraction", "speed_dropout"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{key} must be a number in [0, 1], got {value!r}")
+        for key in ("pose_lateral_m", "pose_yaw_deg", "turn_lateral_m"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise ValueError(f"{key} must be a number >= 0, got {value!r}")
+
+
+@dataclass
+class TeacherTrainConfig(SceneLogTrainConfig):
+    """Settings of ``cat-gym train teacher`` (the shared ones: ``SceneLogTrainConfig``, ``TrainConfig``)."""
+
+    out: str = "runs/teacher"
+    """Run folder: best.pt, last.pt, tensorboard/, history.json, summary.json; rerun the same command to resume."""
+    bev_channels: str = "full"
+    """BEV channel set, the privileged rows of CaT's Table 1: basic, history, forecast, full."""
     model: dict | None = None
     """Fields of policies.teacher.TeacherConfig to change from the preset's, as JSON (e.g. {"base_width": 8})."""
 
@@ -82,25 +108,10 @@ class TeacherTrainConfig(TrainConfig):
 
     def check(self) -> None:
         super().check()
-        from cat_gym.data.scene_log import WAYPOINT_COUNT
         from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
 
         if self.bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels={self.bev_channels!r} is invalid: expected one of {tuple(BEV_CHANNEL_PRESETS)}")
-        if isinstance(self.pose_lead_back, bool) or not isinstance(self.pose_lead_back, int) or not 1 <= self.pose_lead_back <= WAYPOINT_COUNT:
-            raise ValueError(f"pose_lead_back must be a waypoint number in 1..{WAYPOINT_COUNT}, got {self.pose_lead_back!r}")
-        for key in ("sample_chunk", "turn_repeat"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{key} must be a positive integer, got {value!r}")
-        for key in ("keep_stationary", "pose_fraction", "speed_dropout"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{key} must be a number in [0, 1], got {value!r}")
-        for key in ("pose_lateral_m", "pose_yaw_deg", "turn_lateral_m"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
-                raise ValueError(f"{key} must be a number >= 0, got {value!r}")
         if self.model is not None and not isinstance(self.model, dict):
             raise ValueError(f"model must be a dict of teacher settings, got {self.model!r}")
         model_config(self)  # unknown or invalid model settings
@@ -152,6 +163,18 @@ def with_turns_repeated(turning: np.ndarray, indices: np.ndarray, repeat: int) -
     return np.concatenate([indices] + [turns] * (repeat - 1))
 
 
+def training_positions(cfg: SceneLogTrainConfig, train_set: SceneLogDataset):
+    """(the training samples: ``PoseAugmented`` over the kept and repeated ticks of ``train_set``, how many ticks were kept)."""
+    from cat_gym.data.dataset import PoseAugmented
+
+    stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
+    kept = thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
+    train_indices = with_turns_repeated(turning, kept, cfg.turn_repeat)
+    augmented = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m, yaw_deg=cfg.pose_yaw_deg,
+                              seed=cfg.seed, lead_back=cfg.pose_lead_back, speed_dropout=cfg.speed_dropout)
+    return augmented, len(kept)
+
+
 class TeacherTask:
     """The teacher's model, data and loss for ``Trainer`` (see the module docstring)."""
 
@@ -175,7 +198,7 @@ class TeacherTask:
     def datasets(self):
         from torch.utils.data import Subset
 
-        from cat_gym.data.dataset import PoseAugmented, SceneLogDataset
+        from cat_gym.data.dataset import SceneLogDataset
         from cat_gym.training.common import data_hash, evenly_spaced
 
         cfg, model_cfg = self.cfg, self.model_cfg
@@ -194,14 +217,10 @@ class TeacherTask:
                                      "which the brake classifier learns from: collect them with the expert (`cat-gym collect`), or train "
                                      """without the classifier: --model '{"brake_head": false}'""")
         val_set = Subset(val_full, evenly_spaced(len(val_full), cfg.val_samples or None, cfg.sample_chunk))
-        stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
-        kept = thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
-        train_indices = with_turns_repeated(turning, kept, cfg.turn_repeat)
-        train_data = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m,
-                                   yaw_deg=cfg.pose_yaw_deg, seed=cfg.seed, lead_back=cfg.pose_lead_back, speed_dropout=cfg.speed_dropout)
+        train_data, kept = training_positions(cfg, train_set)
         data = {"hash": data_hash(train_paths + val_paths, list(train_set.ticks_per_log) + list(val_full.ticks_per_log)),
                 "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
-                "train_samples": len(train_set), "train_samples_kept": len(kept),
+                "train_samples": len(train_set), "train_samples_kept": kept,
                 "train_positions": len(train_data), "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data}
         return train_data, val_set, data
 

@@ -73,8 +73,9 @@ class TrainingTask(Protocol):
     def datasets(self) -> tuple[Dataset, Dataset, dict[str, Any]]:
         """(training set, validation set, data identity: at least ``hash``)."""
 
-    def loss(self, model: torch.nn.Module, batch: Mapping[str, torch.Tensor], epoch: int) -> dict[str, torch.Tensor]:
-        """The loss terms of a training batch and their weighted ``total``."""
+    def loss(self, model: torch.nn.Module, batch: Mapping[str, torch.Tensor], epoch: float) -> dict[str, torch.Tensor]:
+        """The loss terms of a training batch and their weighted ``total``; ``epoch``: the epochs done before this batch,
+        counting the share of the current one (schedules inside the loss, such as the student's coaching, read it)."""
 
     def validation_sums(self, model: torch.nn.Module, batch: Mapping[str, torch.Tensor]) -> tuple[dict[str, float], int]:
         """Per-metric sums over a validation batch (the model in eval mode, no grad) and its sample count."""
@@ -143,7 +144,7 @@ class Trainer:
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     def train_step(self, model: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: Mapping[str, torch.Tensor],
-                   epoch: int) -> dict[str, torch.Tensor]:
+                   epoch: float) -> dict[str, torch.Tensor]:
         """One optimiser step on ``batch`` (the task's loss under the config's precision); returns the loss terms."""
         with self._autocast():
             losses = self.task.loss(model, batch, epoch)
@@ -223,7 +224,7 @@ class Trainer:
         bar = tqdm(total=len(sampler), desc=f"{task.kind} epoch {epoch + 1}/{cfg.epochs}", unit="sample", disable=not self.progress, leave=False)
         for batch in loader:
             wait_s += time.perf_counter() - t_wait
-            losses = self.train_step(model, optimizer, batch, epoch)
+            losses = self.train_step(model, optimizer, batch, epoch + seen / max(len(sampler), 1))
             values = {key: losses[key].detach().item() for key in task.loss_names}
             if not math.isfinite(values["total"]):
                 raise FloatingPointError(f"the loss became {values['total']} at step {step + 1} (epoch {epoch + 1})")
