@@ -65,6 +65,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
 """Models of ``cat-gym train`` (DESIGN section 9)."""
 TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher"),
+            "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student"),
             "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl")}
 """The implemented kinds: module, config dataclass, train function."""
 

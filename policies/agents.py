@@ -35,6 +35,7 @@ AGENTS: dict[str, str] = {
     "lane_keeper": "policies.route_follower:LaneKeeper",
     "teacher": "policies.teacher_agent:TeacherAgent",
     "teacher_rules": "policies.teacher_agent:TeacherRulesAgent",
+    "cat": "policies.student.agent:StudentAgent",
     "rl_expert": "baselines.rl_expert.agent:RLExpertAgent",
 }
 """Agents by name; ``expert_plan`` the expert's decisions turned into route waypoints and
@@ -43,7 +44,8 @@ plans scores); ``route_follower`` is the naive constant-speed lane follower,
 ``corner_cutter`` a sloppier one that also leaves its lanes in turns, ``lane_keeper`` one
 that follows its lane instead of the route (and so deviates from it), ``teacher``
 the trained privileged teacher's model alone (``checkpoint``: its ``best.pt``; default the
-shipped one), ``teacher_rules`` the same model inside rules that read its BEV (a separate row), ``rl_expert`` the Roach-like
+shipped one), ``teacher_rules`` the same model inside rules that read its BEV (a separate row), ``cat`` the CaT student
+(``checkpoint``: its ``best.pt``, one per ablation row; default the shipped one), ``rl_expert`` the Roach-like
 PPO policy of ``cat-gym train rl`` (``checkpoint``: its zip; default the shipped one)."""
 
 

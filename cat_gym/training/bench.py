@@ -10,8 +10,10 @@ Measured in one run, with the trainer's own task (data pipeline, model, loss, op
 * ``gflop_per_sample``: the forward pass's floating-point operations per sample
   (``torch.utils.flop_counter``: matrix products and convolutions);
 * ``reference``: the same model-only figure and GFLOP of a reference model in the
-  same run (for the teacher: the ``cpu`` teacher of before the trainer, a 7x7 stem,
-  ResNet-18 stages and wider GRU heads), so a speed-up is read on one machine.
+  same run, so a speed-up is read on one machine: for the teacher, the ``cpu`` teacher
+  of before the trainer (a 7x7 stem, ResNet-18 stages and wider GRU heads); for the
+  student, the teacher it distils, trained by behaviour cloning on the same batches
+  (the student's step runs that teacher's forward pass besides its own).
 
 Without ``data`` it drives the expert over a few ``train`` routes into
 ``runs/bench_data/`` first (kept for the next run).
@@ -108,16 +110,18 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     """Measure (see the module docstring); writes ``cfg.out`` as JSON when given."""
     if cfg.kind == "rl":
         return _run_rl_bench(cfg, progress)
-    if cfg.kind != "teacher":
-        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher, rl")
+    if cfg.kind not in ("teacher", "student"):
+        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher, student, rl")
     from cat_gym.training.common import EpochSampler, set_threads
+    from cat_gym.training.student import StudentTask, StudentTrainConfig
     from cat_gym.training.teacher import TeacherTask, TeacherTrainConfig
     from cat_gym.training.trainer import Trainer, batch_sampler_loader
 
     data = cfg.data or _bench_logs(progress)
     overrides = {k: getattr(cfg, k) for k in ("batch_size", "threads", "workers", "precision") if getattr(cfg, k) is not None}
-    train_cfg = TeacherTrainConfig(data=data, out="runs/bench_train", preset=cfg.preset, val_fraction=0.1, **overrides).resolved()
-    task = TeacherTask(train_cfg)
+    config_cls, task_cls = (TeacherTrainConfig, TeacherTask) if cfg.kind == "teacher" else (StudentTrainConfig, StudentTask)
+    train_cfg = config_cls(data=data, out="runs/bench_train", preset=cfg.preset, val_fraction=0.1, **overrides).resolved()
+    task = task_cls(train_cfg)
     set_threads(train_cfg.threads)
     threads = torch.get_num_threads()
     trainer = Trainer(task, progress=False)
@@ -154,13 +158,21 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     # the reference model, same batches, same threads and precision
     from policies.teacher import Teacher, TeacherConfig
 
-    reference_cfg = TeacherConfig.from_preset(cfg.preset, train_cfg.bev_channels, **REFERENCE_TEACHER)
+    if cfg.kind == "teacher":
+        reference_cfg = TeacherConfig.from_preset(cfg.preset, train_cfg.bev_channels, **REFERENCE_TEACHER)
+        reference_trainer, described = trainer, {"model": REFERENCE_TEACHER}
+    else:
+        reference_cfg = task.teacher_cfg
+        teacher_cfg = TeacherTrainConfig(data=data, out="runs/bench_train", preset=cfg.preset, bev_channels=reference_cfg.bev_channels,
+                                         **overrides).resolved()
+        reference_trainer = Trainer(TeacherTask(teacher_cfg), progress=False)
+        described = {"model": "the distilled teacher, behaviour cloning", "bev_channels": reference_cfg.bev_channels}
     torch.manual_seed(0)
     reference = Teacher(reference_cfg)
     reference_optimizer = torch.optim.Adam(reference.parameters(), lr=train_cfg.lr)
-    result["reference"] = {"model": REFERENCE_TEACHER,
-                           "model_samples_per_s": round(model_throughput(trainer, reference, kept, reference_optimizer), 1),
-                           "gflop_per_sample": round(forward_gflop(reference, kept[0], task.forward), 4),
+    result["reference"] = {**described,
+                           "model_samples_per_s": round(model_throughput(reference_trainer, reference, kept, reference_optimizer), 1),
+                           "gflop_per_sample": round(forward_gflop(reference, kept[0], reference_trainer.task.forward), 4),
                            "parameters": sum(p.numel() for p in reference.parameters())}
     result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)
     result["command"] = bench_command(cfg)
