@@ -27,7 +27,11 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
     assert "15 rows, 1 done" in text
     assert "cat-gym train rl --out" in text and "cat-gym train teacher --data data/train" in text and "--bev-channels basic" in text
     assert "cat-gym evaluate --agent teacher --suite longest6 --repetitions 3" in text
-    assert text.count("waits for cat-gym train student") == 6 and "waits for cat-gym train tcp" in text
+    assert "waits for cat-gym train tcp" in text and "waits for cat-gym train student" not in text
+    # each student row trains with its ablation; the rows without safety hints distil the history teacher, trained once before them
+    assert "cat-gym train student --data data/train --val-data data/val --preset cpu --ablation no_alignment_no_coaching_no_fd" in text
+    assert text.count("--bev-channels history --out") == 1 and text.count("--teacher ") == 2
+    assert text.index("--bev-channels history --out") < text.index("--ablation no_coaching_no_fd_no_sh")
     assert not (folders / "out").exists() and not (folders / "runs").exists()
     with pytest.raises(ValueError, match="unknown table"):
         paper.plan("table4")
@@ -38,14 +42,14 @@ def test_a_table_runs_its_missing_rows_once_then_writes_three_formats(folders, m
     monkeypatch.setattr(paper, "REPETITIONS", 1)
     monkeypatch.setattr(paper, "TABLES", {"table1": [Row("expert", "Expert", 72.0, "expert"), Row("route_follower", "Route follower", None,
                                                                                                    "route_follower"),
-                                                     Row("cat", "CaT", 58.36, "cat", waits="waits for cat-gym train student, not built yet")]})
+                                                     Row("tcp", "TCP-like", None, "tcp", waits="waits for cat-gym train tcp, not built yet")]})
     args = argparse.Namespace(table="table1", dry_run=False, out=str(folders / "out"))
     assert paper.run_paper(args) == 0
     for name in ("expert", "route_follower"):
         assert (folders / "canonical" / f"{name}_quick.json").is_file()
     md = (folders / "out/table1.md").read_text()
     assert "| Expert | " in md and "| 72.00 |" in md and "| Route follower | " in md
-    assert "CaT: waits for cat-gym train student" in md
+    assert "TCP-like: waits for cat-gym train tcp" in md
     follower = md.splitlines()[3]
     assert follower.split("|")[6].strip().startswith(("-", "+"))  # the paired DS difference to the expert
     assert "ds_mean" in (folders / "out/table1.csv").read_text() and r"\begin{tabular}" in (folders / "out/table1.tex").read_text()

@@ -86,20 +86,21 @@ def test_the_module_samples_where_the_envs_cameras_see_each_cells_ground_point()
         u, v = torch.meshgrid(torch.arange(width, dtype=torch.float32), torch.arange(rows, dtype=torch.float32) + cfg.crop_top, indexing="xy")
         for level, (_, grid, _) in zip(student.levels, cfg.feature_shapes):
             assert isinstance(level, AlignmentLayer)
+            attention = level.cross_attention
             ground = bev_cell_centres(grid, cfg.bev_size, cfg.pixels_per_meter).reshape(-1, 2)
             seen_by_any = np.zeros(len(ground), bool)
             for k, camera in enumerate(cameras):
                 uv = camera.project(ground)
                 inside = camera.in_image(np.concatenate([ground, np.zeros((len(ground), 1))], 1)) & (uv[:, 1] >= cfg.crop_top - 0.5)
-                np.testing.assert_array_equal(level.valid[:, k].numpy(), inside)
+                np.testing.assert_array_equal(attention.valid[:, k].numpy(), inside)
                 seen_by_any |= inside
                 q = int(inside.sum())
                 value = torch.stack([u, v]).view(1, 1, 1, 2, rows, width)
-                locations = level.reference[inside, k].view(1, q, 1, 1, 1, 2)
+                locations = attention.reference[inside, k].view(1, q, 1, 1, 1, 2)
                 sampled = deformable_sample(value, locations, torch.ones(1, q, 1, 1, 1))[0]
                 interior = (uv[inside, 0] > 0) & (uv[inside, 0] < width - 1) & (uv[inside, 1] > cfg.crop_top) & (uv[inside, 1] < height - 1)
                 np.testing.assert_allclose(sampled[interior].numpy(), uv[inside][interior], atol=1e-3)
-            np.testing.assert_array_equal(level.valid.any(1).numpy(), seen_by_any)
+            np.testing.assert_array_equal(attention.valid.any(1).numpy(), seen_by_any)
             # the ground behind the cameras is seen by none (the 3 x 3 grid has no cell centre there)
             behind = ground[:, 0] < -2.0
             assert behind.any() == (grid > 3) and not seen_by_any[behind].any()
@@ -140,17 +141,33 @@ def test_deformable_sampling_equals_a_slow_loop_on_a_tiny_case():
 
 def test_a_query_no_camera_sees_gets_nothing_from_the_images():
     torch.manual_seed(0)
-    attention = DeformableAttention(dim=8, value_dim=4, views=2, heads=2, points=2)
     reference = torch.zeros(3, 2, 2)
     valid = torch.tensor([[True, False], [False, False], [True, True]])
+    attention = DeformableAttention(dim=8, value_dim=4, reference=reference, valid=valid, heads=2, points=2)
     query = torch.randn(2, 3, 8)
     maps = torch.randn(2, 2, 4, 5, 6)
-    out = attention(query, maps, reference, valid)
+    out = attention(query, maps)
     np.testing.assert_allclose(out[:, 1].detach().numpy(), attention.out_proj.bias.detach().expand(2, 8).numpy(), atol=1e-6)
     # a query sees only its valid cameras: changing the masked camera's features changes nothing for query 0
     maps2 = maps.clone()
     maps2[:, 1] += 5.0
-    np.testing.assert_allclose(attention(query, maps2, reference, valid)[:, 0].detach().numpy(), out[:, 0].detach().numpy(), atol=1e-6)
+    np.testing.assert_allclose(attention(query, maps2)[:, 0].detach().numpy(), out[:, 0].detach().numpy(), atol=1e-6)
+
+
+def test_sampling_only_the_views_a_query_sees_equals_the_dense_masked_sum():
+    g = torch.Generator().manual_seed(1)
+    reference = torch.rand(7, 3, 2, generator=g) * 2 - 1
+    valid = torch.rand(7, 3, generator=g) > 0.5
+    valid[0] = False
+    attention = DeformableAttention(dim=8, value_dim=4, reference=reference, valid=valid, heads=2, points=3)
+    with torch.no_grad():
+        for param in attention.parameters():
+            param.add_(0.3 * torch.randn(param.shape, generator=g))
+        query, maps = torch.randn(2, 7, 8, generator=g), torch.randn(2, 3, 4, 5, 6, generator=g)
+        locations, weights = attention.sampling(query, 6, 5)
+        value = attention.value_proj(maps.flatten(0, 1)).reshape(2, 3, 2, 4, 5, 6)
+        dense = attention.out_proj(deformable_sample(value, locations, weights))
+        np.testing.assert_allclose(attention(query, maps).numpy(), dense.numpy(), atol=1e-5)
 
 
 # --- the model ---------------------------------------------------------------------------------
@@ -265,14 +282,14 @@ def test_every_ablation_resolves_to_its_rows_settings():
     rows = {name: StudentTrainConfig(ablation=name).resolved() for name in ABLATIONS}
     cat = rows["cat"]
     assert (cat.alignment, cat.feature_loss, cat.feature_levels, cat.coaching, cat.coaching_lambda0) == (True, "full", 3, "paced", 0.5)
-    assert rows["no_coaching"].coaching == "none" and rows["no_alignment"].alignment is False
-    assert rows["no_coaching_no_fd"].feature_loss == "none" and rows["fd_one_layer"].feature_levels == 1
-    assert rows["coaching_0.8"].coaching_lambda0 == 0.8 and rows["no_aux"].seg_weight == 0.0 and rows["no_aux"].command_weight == 0.0
+    assert rows["no_coaching"].coaching == "none" and rows["no_alignment_no_coaching"].alignment is False
+    assert rows["no_fd"].feature_loss == "none" and rows["no_fd"].coaching == "paced" and rows["fd_one_layer"].feature_levels == 1
+    assert rows["lambda08"].coaching_lambda0 == 0.8 and rows["no_aux"].seg_weight == 0.0 and rows["no_aux"].command_weight == 0.0
     assert StudentTrainConfig(ablation="no_coaching", coaching="hard_mining").resolved().coaching == "hard_mining"  # a flag overrides
     with pytest.raises(ValueError, match="ablation"):
         StudentTrainConfig(ablation="no_wheels").resolved()
     with pytest.raises(ValueError, match="history"):
-        StudentTask(StudentTrainConfig(ablation="no_safety_hints"))  # the shipped teacher sees the full BEV
+        StudentTask(StudentTrainConfig(ablation="no_coaching_no_sh"))  # the shipped teacher sees the full BEV
 
 
 @pytest.fixture(scope="module")

@@ -43,7 +43,7 @@ VAL_ROUTES = "380:400,780:800,1180:1200,1580:1600,1980:2000,2380:2400,2780:2800,
 DATA_STEPS = (("collect", ("collect", "--suite", "train", "--routes", TRAIN_ROUTES, "--out", "data/train"), "data/train", 800),
               ("collect", ("collect", "--suite", "train", "--routes", VAL_ROUTES, "--out", "data/val"), "data/val", 160))
 """(kind, cat-gym argv, output folder, scene logs it holds when done): the README's collections."""
-MINUTES = {"collect": 5.0, "train teacher": 60.0, "train rl": 370.0, "train student": 60.0, "train tcp": 60.0, "train bc": 60.0,
+MINUTES = {"collect": 5.0, "train teacher": 60.0, "train rl": 370.0, "train student": 90.0, "train tcp": 60.0, "train bc": 60.0,
            "train lbc": 60.0, "evaluate": 25.0, "evaluate expert": 10.0, "evaluate open loop": 5.0}
 """Rough minutes per step on 2 cores where no measured run says better (README and bench figures:
 the teacher's cpu schedule about an hour, the RL expert's 10M steps at about 450 steps/s)."""
@@ -65,6 +65,8 @@ class Row:
     """What the row waits for when it cannot run yet (a trainer not built)."""
     open_loop: bool = False
     agent_kwargs: dict = field(default_factory=dict)
+    teacher: Row | None = None
+    """A student row's teacher row when it is not the shipped teacher: its checkpoint is trained first."""
 
     @property
     def canonical(self) -> Path:
@@ -80,8 +82,20 @@ def _teacher(channels: str, paper: float | None = None) -> Row:
     return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher", checkpoint, train)
 
 
-def _student(name: str, label: str, paper: float | None) -> Row:
-    return Row(name, label, paper, "cat", waits="waits for cat-gym train student (the CaT student), not built yet")
+def _student(name: str, label: str, paper: float | None, open_loop: bool = False) -> Row:
+    """Row ``cat_NAME`` (or ``cat``): a student trained with ``--ablation NAME`` and driven as agent ``cat``; the rows without
+    safety hints distil the ``history`` teacher, trained first."""
+    from cat_gym.training.student import ABLATIONS
+
+    ablation = "cat" if name == "cat" else name.removeprefix("cat_")
+    if ablation not in ABLATIONS:
+        raise ValueError(f"row {name}: no student ablation {ablation!r}")
+    train = ("student", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--ablation", ablation, "--out", f"{RUNS}/{name}")
+    teacher = ABLATIONS[ablation].get("teacher_bev")
+    if teacher is not None:
+        train += ("--teacher", f"{RUNS}/teacher_{teacher}/best.pt")
+    return Row(name, label, paper, "cat", f"{RUNS}/{name}/best.pt", train, open_loop=open_loop,
+               teacher=None if teacher is None else _teacher(teacher))
 
 
 STUDENT_ROWS = {
@@ -106,8 +120,8 @@ TABLES: dict[str, list[Row]] = {
     ],
     "table2": [
         Row("teacher_full", "Teacher (full BEV)", None, "teacher", open_loop=True),
-        Row("cat", "CaT", None, "cat", open_loop=True, waits="waits for cat-gym train student, not built yet"),
-        Row("cat_no_fd", "CaT w/o feature distillation", None, "cat", open_loop=True, waits="waits for cat-gym train student, not built yet"),
+        _student("cat", "CaT", None, open_loop=True),
+        _student("cat_no_fd", "CaT w/o feature distillation", None, open_loop=True),
     ],
     "table3": [_student(n, label, paper) for n, label, paper in (
         ("cat_no_coaching_no_fd_no_sh", "no FD", 44.10), ("cat_fd_one_layer", "one layer", 45.23), ("cat_fd_l2", "three layers, L2", 49.31),
@@ -165,6 +179,9 @@ def row_steps(row: Row) -> list[Step]:
         if "--data" in row.train:
             for kind, argv, folder, count in DATA_STEPS:
                 steps.append(Step(kind, argv, lambda f=folder, c=count: _logs(f) >= c, MINUTES[kind]))
+        if row.teacher is not None:
+            teacher = row.teacher
+            steps.append(Step("train teacher", ("train", *teacher.train), lambda: Path(teacher.checkpoint).is_file(), MINUTES["train teacher"]))
         steps.append(Step(f"train {row.train[0]}", ("train", *row.train), lambda: Path(row.checkpoint).is_file(), MINUTES[f"train {row.train[0]}"]))
     out = RUNS / row.canonical.stem
     argv = ["evaluate", "--agent", row.agent]

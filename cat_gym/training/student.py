@@ -47,24 +47,26 @@ COACHING = ("none", "paced", "periodic", "hard_mining")
 ABLATIONS: dict[str, dict[str, Any]] = {
     "cat": {},
     "no_coaching": {"coaching": "none"},
-    "no_coaching_no_fd": {"coaching": "none", "feature_loss": "none"},
-    "no_alignment": {"coaching": "none", "alignment": False},
-    "no_alignment_no_fd": {"coaching": "none", "alignment": False, "feature_loss": "none"},
-    "no_safety_hints": {"coaching": "none", "teacher_bev": "history"},
-    "no_safety_hints_no_fd": {"coaching": "none", "feature_loss": "none", "teacher_bev": "history"},
+    "no_fd": {"feature_loss": "none"},
+    "no_alignment_no_coaching": {"coaching": "none", "alignment": False},
+    "no_alignment_no_coaching_no_fd": {"coaching": "none", "alignment": False, "feature_loss": "none"},
+    "no_coaching_no_sh": {"coaching": "none", "teacher_bev": "history"},
+    "no_coaching_no_fd_no_sh": {"coaching": "none", "feature_loss": "none", "teacher_bev": "history"},
     "fd_one_layer": {"coaching": "none", "feature_levels": 1},
     "fd_l2": {"coaching": "none", "feature_loss": "l2"},
     "fd_l2_cd": {"coaching": "none", "feature_loss": "l2_cd"},
-    "coaching_0.8": {"coaching_lambda0": 0.8},
-    "coaching_periodic": {"coaching": "periodic"},
+    "lambda08": {"coaching_lambda0": 0.8},
+    "periodic": {"coaching": "periodic"},
     "hard_mining": {"coaching": "hard_mining"},
     "no_aux": {"coaching": "none", "seg_weight": 0.0, "command_weight": 0.0},
-    "command_only": {"coaching": "none", "seg_weight": 0.0},
+    "cmd_only": {"coaching": "none", "seg_weight": 0.0},
     "seg_only": {"coaching": "none", "command_weight": 0.0},
 }
-"""The student rows of CaT's tables 1, 3, 5 and 6 as settings (``cat``: the full method). ``teacher_bev``
-names the BEV channel set of the teacher the row needs (``history``: the teacher without safety hints);
-``--teacher`` must then be a teacher trained on it. ``no_coaching`` is also CaT's lambda_0 = 0 row."""
+"""The student rows of CaT's tables 1, 2, 3, 5 and 6 as settings (``cat``: the full method; the row
+``cat_NAME`` of ``cat-gym paper`` is ablation ``NAME``). ``teacher_bev`` names the BEV channel set of
+the teacher the row needs (``history``: the teacher without safety hints, ``sh``); ``--teacher`` must
+then be a teacher trained on it. ``no_coaching`` is also CaT's lambda_0 = 0 row; the ``fd_*`` and
+auxiliary-loss rows are without coaching, as the paper's."""
 
 
 @dataclass
@@ -76,9 +78,9 @@ class StudentTrainConfig(SceneLogTrainConfig):
     teacher: str | None = None
     """The teacher checkpoint to distil (best.pt of cat-gym train teacher); None: the shipped full teacher."""
     ablation: str = "cat"
-    """A paper row's settings (cat, no_coaching, no_coaching_no_fd, no_alignment, no_alignment_no_fd, no_safety_hints,
-    no_safety_hints_no_fd, fd_one_layer, fd_l2, fd_l2_cd, coaching_0.8, coaching_periodic, hard_mining, no_aux,
-    command_only, seg_only); the flags below that are left unset take the row's value."""
+    """A paper row's settings (cat, no_coaching, no_fd, no_alignment_no_coaching, no_alignment_no_coaching_no_fd,
+    no_coaching_no_sh, no_coaching_no_fd_no_sh, fd_one_layer, fd_l2, fd_l2_cd, lambda08, periodic, hard_mining, no_aux,
+    cmd_only, seg_only; sh: safety hints, the full BEV teacher); the flags below that are left unset take the row's value."""
     alignment: bool | None = None
     """The IPM alignment (None: the ablation's; CaT: on)."""
     feature_loss: str | None = None

@@ -14,7 +14,7 @@ sizes (``STUDENT_PRESETS``):
    camera's projection of the cell's ground point (``policies.student.geometry``,
    fixed by the rig, so buffers), with a validity mask per camera; a feed-forward
    block; LayerNorms after each. Written in plain torch with ``grid_sample``
-   (``deformable_sample``). Without alignment (the ablation) each level's image features
+   (``DeformableAttention``). Without alignment (the ablation) each level's image features
    of the three cameras side by side are average-pooled straight onto the grid.
 3. **BEV stages**: residual blocks (``BasicBlock``) whose three outputs have exactly the
    shapes of the teacher's three distilled maps (``Teacher.feature_shapes``): level 1 a
@@ -210,14 +210,22 @@ class DeformableAttention(nn.Module):
     Each query predicts, per head, ``points`` offsets (in cells of the value map) around
     its reference point in each view and a weight per (view, point), softmax-normalised
     over the views and points where it is valid; the samples' weighted sum goes through
-    an output projection. ``forward(query, value_maps, reference, valid)``: query (B, Q, D),
-    value_maps (B, V, Dv, h, w), reference (Q, V, 2) normalised, valid (Q, V) bool ->
-    (B, Q, D); a query with no valid view gets zeros.
+    an output projection. The reference points (Q, V, 2, normalised) and their validity
+    (Q, V) are fixed (the rig's geometry), so each view samples only the queries that see
+    it: the same result as sampling every view with the invalid ones weighted 0
+    (``deformable_sample``), at the cost of the valid pairs alone (at the ``cpu`` level 1,
+    125 of 432). ``forward(query (B, Q, D), value_maps (B, V, Dv, h, w))`` -> (B, Q, D); a
+    query that sees no view gets the output projection's bias alone.
     """
 
-    def __init__(self, dim: int, value_dim: int, views: int, heads: int, points: int):
+    def __init__(self, dim: int, value_dim: int, reference: torch.Tensor, valid: torch.Tensor, heads: int, points: int):
         super().__init__()
+        views = int(reference.shape[1])
         self.dim, self.views, self.heads, self.points = dim, views, heads, points
+        self.register_buffer("reference", torch.as_tensor(reference, dtype=torch.float32).clone(), persistent=False)
+        self.register_buffer("valid", torch.as_tensor(valid, dtype=torch.bool).clone(), persistent=False)
+        for v in range(views):
+            self.register_buffer(f"seen_by_{v}", torch.nonzero(self.valid[:, v]).flatten(), persistent=False)
         self.value_proj = nn.Conv2d(value_dim, dim, 1)
         self.offsets = nn.Linear(dim, heads * views * points * 2)
         self.weights = nn.Linear(dim, heads * views * points)
@@ -233,19 +241,35 @@ class DeformableAttention(nn.Module):
         nn.init.zeros_(self.weights.weight)
         nn.init.zeros_(self.weights.bias)
 
-    def forward(self, query: torch.Tensor, value_maps: torch.Tensor, reference: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def sampling(self, query: torch.Tensor, w: int, h: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(locations (B, Q, H, V, P, 2), weights (B, Q, H, V, P)) of each query on value maps of w x h cells."""
         b, q, _ = query.shape
-        v, h, w = value_maps.shape[1], value_maps.shape[-2], value_maps.shape[-1]
-        value = self.value_proj(value_maps.flatten(0, 1)).reshape(b, v, self.heads, self.dim // self.heads, h, w)
+        v, p = self.views, self.points
         cell = torch.tensor([2.0 / w, 2.0 / h], dtype=query.dtype, device=query.device)
-        offsets = self.offsets(query).view(b, q, self.heads, v, self.points, 2) * cell
-        locations = reference.view(1, q, 1, v, 1, 2).to(query.dtype) + offsets
-        logits = self.weights(query).view(b, q, self.heads, v * self.points)
-        mask = valid.view(1, q, 1, v, 1).expand(1, q, 1, v, self.points).reshape(1, q, 1, v * self.points)
-        logits = logits.masked_fill(~mask, float("-inf"))
-        weights = torch.softmax(logits.float(), dim=-1).nan_to_num(0.0).to(query.dtype)  # no valid view: all zeros
-        out = deformable_sample(value, locations, weights.view(b, q, self.heads, v, self.points))
-        return self.out_proj(out)
+        locations = self.reference.view(1, q, 1, v, 1, 2).to(query.dtype) + self.offsets(query).view(b, q, self.heads, v, p, 2) * cell
+        logits = self.weights(query).view(b, q, self.heads, v * p).float()
+        mask = self.valid.view(1, q, 1, v, 1).expand(1, q, 1, v, p).reshape(1, q, 1, v * p)
+        weights = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1).nan_to_num(0.0)  # no valid view: all zeros
+        return locations, weights.view(b, q, self.heads, v, p)
+
+    def forward(self, query: torch.Tensor, value_maps: torch.Tensor) -> torch.Tensor:
+        b, q, _ = query.shape
+        heads, c = self.heads, self.dim // self.heads
+        h, w = value_maps.shape[-2], value_maps.shape[-1]
+        value = self.value_proj(value_maps.flatten(0, 1)).reshape(b, self.views, heads, c, h, w)
+        locations, weights = self.sampling(query, w, h)
+        out = value.new_zeros(b, heads, c, q)
+        for v in range(self.views):
+            index = getattr(self, f"seen_by_{v}")
+            n = int(index.numel())
+            if n == 0:
+                continue
+            grid = locations[:, index, :, v].transpose(1, 2).reshape(b * heads, n, self.points, 2)
+            samples = F.grid_sample(value[:, v].reshape(b * heads, c, h, w), grid.to(value.dtype), mode="bilinear",
+                                    padding_mode="zeros", align_corners=False)  # (B H, C, n, P)
+            wts = weights[:, index, :, v].transpose(1, 2).reshape(b * heads, 1, n, self.points).to(samples.dtype)
+            out = out.index_add(3, index, (samples * wts).sum(-1).view(b, heads, c, n).to(out.dtype))
+        return self.out_proj(out.permute(0, 3, 1, 2).reshape(b, q, heads * c))
 
 
 class AlignmentLayer(nn.Module):
@@ -261,13 +285,9 @@ class AlignmentLayer(nn.Module):
         self.positions = nn.Parameter(torch.randn(cells, dim) * 0.02)
         centres = (torch.arange(grid, dtype=torch.float32) + 0.5) * (2.0 / grid) - 1.0
         gy, gx = torch.meshgrid(centres, centres, indexing="ij")
-        self.register_buffer("self_reference", torch.stack([gx, gy], -1).reshape(cells, 1, 2), persistent=False)
-        self.register_buffer("self_valid", torch.ones(cells, 1, dtype=torch.bool), persistent=False)
-        self.register_buffer("reference", torch.as_tensor(reference, dtype=torch.float32), persistent=False)
-        self.register_buffer("valid", torch.as_tensor(valid, dtype=torch.bool), persistent=False)
-        views = int(reference.shape[1])
-        self.self_attention = DeformableAttention(dim, dim, 1, heads, points)
-        self.cross_attention = DeformableAttention(dim, image_dim, views, heads, points)
+        self_reference = torch.stack([gx, gy], -1).reshape(cells, 1, 2)
+        self.self_attention = DeformableAttention(dim, dim, self_reference, torch.ones(cells, 1, dtype=torch.bool), heads, points)
+        self.cross_attention = DeformableAttention(dim, image_dim, torch.as_tensor(reference), torch.as_tensor(valid), heads, points)
         self.ffn = nn.Sequential(nn.Linear(dim, ffn_mult * dim), nn.ReLU(inplace=True), nn.Linear(ffn_mult * dim, dim))
         self.norms = nn.ModuleList([nn.LayerNorm(dim) for _ in range(3)])
 
@@ -276,8 +296,8 @@ class AlignmentLayer(nn.Module):
         q = self.queries.unsqueeze(0).expand(b, -1, -1)
         pos = self.positions.unsqueeze(0)
         bev = (q + pos).transpose(1, 2).reshape(b, 1, self.dim, self.grid, self.grid)
-        q = self.norms[0](q + self.self_attention(q + pos, bev, self.self_reference, self.self_valid))
-        q = self.norms[1](q + self.cross_attention(q + pos, image_maps, self.reference, self.valid))
+        q = self.norms[0](q + self.self_attention(q + pos, bev))
+        q = self.norms[1](q + self.cross_attention(q + pos, image_maps))
         q = self.norms[2](q + self.ffn(q))
         return q.transpose(1, 2).reshape(b, self.dim, self.grid, self.grid)
 
