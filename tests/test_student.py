@@ -325,7 +325,7 @@ def test_a_few_steps_lower_the_students_loss(logs):
         optimizer.zero_grad()
         loss["total"].backward()
         optimizer.step()
-        losses.append({k: float(v) for k, v in loss.items()})
+        losses.append({k: float(v.detach()) for k, v in loss.items()})
     assert losses[-1]["total"] < 0.7 * losses[0]["total"], [x["total"] for x in losses]
     assert losses[-1]["out"] < losses[0]["out"] and losses[-1]["seg"] < losses[0]["seg"]
     task.close()
@@ -340,8 +340,7 @@ def test_paced_coaching_changes_the_targets_only_in_its_first_share_of_training(
     with torch.no_grad():
         coached_loss = task.loss(model, batch, 0)["out"]  # lambda 0.5
         late = task.loss(model, batch, 5)["out"]  # lambda 0: plain distillation
-        task.cfg.coaching = "none"
-        plain = task.loss(model, batch, 0)["out"]
+        plain = task.weighted(task.loss_terms(model, batch, 0, coaching=False)[0])["out"]
     assert float(late) == pytest.approx(float(plain))
     assert float(coached_loss) < float(plain)  # the hard half's targets moved halfway to the student's own outputs
     task.close()

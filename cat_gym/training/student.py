@@ -260,8 +260,9 @@ class StudentTask:
             feature = feature + sum(terms.values())
         return out, feature
 
-    def loss_terms(self, model, batch, epoch: float) -> dict[str, torch.Tensor]:
-        """Every term per sample (B,), the coaching already applied, and ``weight`` (B,) of each sample."""
+    def loss_terms(self, model, batch, epoch: float, coaching: bool = True) -> tuple[dict[str, torch.Tensor], dict, dict]:
+        """(every term per sample (B,) with the coaching of ``epoch`` applied (``coaching``) and ``weight`` (B,) of each
+        sample, the student's outputs, the teacher's)."""
         import torch
 
         from policies.losses import (above_median, bev_segmentation, brake_bce, coached, coaching_lambda, per_sample_command_bce,
@@ -271,7 +272,7 @@ class StudentTask:
         student, teacher = self.outputs(model, batch)
         out, feature = self._distillation(model, student, teacher)
         weight = torch.ones_like(out)
-        if cfg.coaching != "none":
+        if coaching and cfg.coaching != "none":
             ranked = (out + (feature if feature is not None else 0.0)).detach()
             hard = above_median(ranked)
             if cfg.coaching == "hard_mining":
@@ -292,8 +293,7 @@ class StudentTask:
         if "brake_logit" in student:
             terms["brake"] = brake_bce(student["brake_logit"], batch["target_speed"])
         terms["weight"] = weight
-        terms["_student"], terms["_teacher"] = student, teacher
-        return terms
+        return terms, student, teacher
 
     def bev_indices(self) -> tuple[int, ...]:
         from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
@@ -310,19 +310,14 @@ class StudentTask:
         return losses
 
     def loss(self, model, batch, epoch: float) -> dict[str, torch.Tensor]:
-        return self.weighted(self.loss_terms(model, batch, epoch))
+        return self.weighted(self.loss_terms(model, batch, epoch)[0])
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
         from cat_gym.benchmark.open_loop import displacement_errors
         from policies.losses import brake_labels
         from policies.teacher import select_command
 
-        saved, self.cfg = self.cfg, replace(self.cfg, coaching="none")  # validation: the plain distillation loss
-        try:
-            terms = self.loss_terms(model, batch, 0)
-        finally:
-            self.cfg = saved
-        student, teacher = terms.pop("_student"), terms.pop("_teacher")
+        terms, student, teacher = self.loss_terms(model, batch, 0.0, coaching=False)  # validation: the plain distillation loss
         losses = self.weighted(terms)
         n = int(batch["command"].shape[0])
         mine = select_command(student["waypoints"], batch["command"])
