@@ -36,17 +36,10 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_
 def load_teacher(path: str | os.PathLike):
     """(model in eval mode, checkpoint dict) from a teacher checkpoint, read with ``weights_only=True``;
     ValueError for a file ``load_checkpoint`` refuses or weights that do not fit their model config."""
-    from cat_gym.training.common import load_checkpoint
+    from cat_gym.training.common import load_model
     from policies.teacher import Teacher, TeacherConfig
 
-    ckpt = load_checkpoint(path, kind="teacher")
-    try:
-        model = Teacher(TeacherConfig.from_dict(ckpt["model_config"]))
-        model.load_state_dict(ckpt["model"])
-    except (TypeError, ValueError, KeyError, RuntimeError) as exc:
-        raise ValueError(f"{path}: its teacher weights do not fit its model config ({type(exc).__name__}: {str(exc)[:300]})") from exc
-    model.eval()
-    return model, ckpt
+    return load_model(path, "teacher", lambda config: Teacher(TeacherConfig.from_dict(config)))
 
 
 def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):

@@ -12,7 +12,6 @@ import torch.nn.functional as F
 import cat_gym  # noqa: F401  (registers the environments)
 from cat_gym.benchmark.evaluate import EvalConfig, evaluate
 from cat_gym.criteria.scoring import ROUTE_STATUSES
-from cat_gym.data.collect import CollectConfig, collect
 from cat_gym.presets import bev_ego_offset_px
 from cat_gym.training.common import load_checkpoint
 from cat_gym.training.student import ABLATIONS, StudentTask, StudentTrainConfig, train_student
@@ -29,20 +28,14 @@ SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
+def logs(quick_logs):
     """Two expert drives in Town02 (quick routes 0 and 1), as scene logs."""
-    out = tmp_path_factory.mktemp("student_logs")
-    summary = collect(CollectConfig(suite="quick", routes=[0, 1], out=str(out), workers=1), progress=False)
-    assert summary["routes_written"] == 2
-    return out
+    return quick_logs
 
 
 def _cpu_config(**overrides) -> StudentConfig:
@@ -366,7 +359,7 @@ def test_the_training_bench_measures_the_student_beside_its_teacher(logs, tmp_pa
                              progress=False)
     assert result["kind"] == "student" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
     assert result["gflop_per_sample"] > result["reference"]["gflop_per_sample"] > 0
-    assert result["reference"]["bev_channels"] == "full"
+    assert result["reference"]["bev_channels"] == "full" and result["matmul_gflop_per_s"] > 0
 
 
 def test_the_shipped_teacher_is_the_default_teacher():

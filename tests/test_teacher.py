@@ -23,7 +23,6 @@ from cat_gym.benchmark.open_loop import (
 from cat_gym.benchmark.table import load_results, make_table
 from cat_gym.cli import main
 from cat_gym.criteria.scoring import ROUTE_STATUSES
-from cat_gym.data.collect import CollectConfig, collect
 from cat_gym.data.dataset import SceneLogDataset
 from cat_gym.training.common import EpochSampler, atomic_torch_save, evenly_spaced, load_checkpoint, make_checkpoint
 from cat_gym.training.teacher import TeacherTrainConfig, train_teacher
@@ -42,21 +41,14 @@ FEATURE_SHAPES = {
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """The trainers' and agents' own setting: beside another busy process two threads ran these models many times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
+def logs(quick_logs):
     """Two expert drives in Town02 (quick routes 0 and 1), as scene logs."""
-    out = tmp_path_factory.mktemp("teacher_logs")
-    summary = collect(CollectConfig(suite="quick", routes=[0, 1], out=str(out), workers=1), progress=False)
-    assert summary["routes_written"] == 2
-    return out
+    return quick_logs
 
 
 def _batch(model_cfg: TeacherConfig, size: int) -> dict[str, torch.Tensor]:

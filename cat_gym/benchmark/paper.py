@@ -43,6 +43,8 @@ VAL_ROUTES = "380:400,780:800,1180:1200,1580:1600,1980:2000,2380:2400,2780:2800,
 DATA_STEPS = (("collect", ("collect", "--suite", "train", "--routes", TRAIN_ROUTES, "--out", "data/train"), "data/train", 800),
               ("collect", ("collect", "--suite", "train", "--routes", VAL_ROUTES, "--out", "data/val"), "data/val", 160))
 """(kind, cat-gym argv, output folder, scene logs it holds when done): the README's collections."""
+OPEN_LOOP_STRIDE = 20
+"""Table 2 measures every 20th usable tick of data/val (7,110 samples; the student takes about 2 minutes on 2 cores)."""
 MINUTES = {"collect": 5.0, "train teacher": 60.0, "train rl": 370.0, "train student": 90.0, "train tcp": 60.0, "train bc": 60.0,
            "train lbc": 60.0, "evaluate": 25.0, "evaluate expert": 10.0, "evaluate open loop": 5.0}
 """Rough minutes per step on 2 cores where no measured run says better (README and bench figures:
@@ -186,7 +188,7 @@ def row_steps(row: Row) -> list[Step]:
     out = RUNS / row.canonical.stem
     argv = ["evaluate", "--agent", row.agent]
     if row.open_loop:
-        argv += ["--open-loop", "--data", "data/val", "--out", str(out)]
+        argv += ["--open-loop", "--data", "data/val", "--stride", str(OPEN_LOOP_STRIDE), "--out", str(out)]
         if not any(s.kind == "collect" for s in steps):
             steps += [Step(kind, a, lambda f=folder, c=count: _logs(f) >= c, MINUTES[kind]) for kind, a, folder, count in DATA_STEPS[1:]]
         minutes = MINUTES["evaluate open loop"]

@@ -9,6 +9,8 @@ Measured in one run, with the trainer's own task (data pipeline, model, loss, op
   (the model's ceiling on this machine, at the run's threads);
 * ``gflop_per_sample``: the forward pass's floating-point operations per sample
   (``torch.utils.flop_counter``: matrix products and convolutions);
+* ``matmul_gflop_per_s``: a plain fp32 matrix product's speed at the run's threads, measured
+  in the run: the machine's speed at that moment (shared machines vary by 3x);
 * ``reference``: the same model-only figure and GFLOP of a reference model in the
   same run, so a speed-up is read on one machine: for the teacher, the ``cpu`` teacher
   of before the trainer (a 7x7 stem, ResNet-18 stages and wider GRU heads); for the
@@ -68,6 +70,18 @@ def forward_gflop(model: torch.nn.Module, batch: dict[str, torch.Tensor], forwar
     with torch.no_grad(), counter:
         forward(model, batch)
     return counter.get_total_flops() / 1e9 / int(batch["command"].shape[0])
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
+    """fp32 GFLOP/s of a plain (size x size) matrix product at this process's threads: how fast the machine is right
+    now, beside the figures of a run (the team's 2-core machines have given 22 to 77 per core)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    for _ in range(3):
+        a @ b
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2.0 * size**3 * repeats / (time.perf_counter() - t0) / 1e9
 
 
 def model_throughput(trainer, model: torch.nn.Module, batches: list[dict[str, torch.Tensor]], optimizer) -> float:
@@ -153,6 +167,7 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
                               "batch_size": train_cfg.batch_size, "precision": train_cfg.precision, "batches": cfg.batches,
                               "samples_per_s": round(count / wall, 1), "data_fraction": round(wait_s / wall, 3)}
     result["model_samples_per_s"] = round(model_throughput(trainer, model, kept, optimizer), 1)
+    result["matmul_gflop_per_s"] = round(matmul_gflops(), 1)
     result["gflop_per_sample"] = round(forward_gflop(model, kept[0], task.forward), 4)
     result["parameters"] = sum(p.numel() for p in model.parameters())
     # the reference model, same batches, same threads and precision

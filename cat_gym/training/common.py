@@ -117,6 +117,20 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
     return ckpt
 
 
+def load_model(path: str | os.PathLike, kind: str, build) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """(model in eval mode, checkpoint dict) of a checkpoint of ``kind``: ``build(model_config)`` makes the
+    model, which then takes the weights. ValueError for a file ``load_checkpoint`` refuses or weights that do
+    not fit their model config."""
+    ckpt = load_checkpoint(path, kind=kind)
+    try:
+        model = build(ckpt["model_config"])
+        model.load_state_dict(ckpt["model"])
+    except (TypeError, ValueError, KeyError, RuntimeError) as exc:
+        raise ValueError(f"{path}: its {kind} weights do not fit its model config ({type(exc).__name__}: {str(exc)[:300]})") from exc
+    model.eval()
+    return model, ckpt
+
+
 def data_hash(paths: Sequence[str | os.PathLike], ticks: Sequence[int] | None = None) -> str:
     """A short SHA-256 identity of a set of scene logs: each file's name, size and tick count.
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from cat_gym.training.config import command_line
-from cat_gym.training.teacher import SceneLogTrainConfig, split_logs, training_positions
+from cat_gym.training.teacher import SceneLogTrainConfig, brake_sums, finish_brake_metrics, split_logs, training_positions
 
 if TYPE_CHECKING:
     import torch
@@ -108,9 +108,11 @@ class StudentTrainConfig(SceneLogTrainConfig):
         # CaT: 50 epochs, Adam, batch 48, lr 1e-3 halved every 20 epochs
         "paper": {"epochs": 50, "batch_size": 48, "lr": 1e-3, "lr_step_epochs": 20, "samples_per_epoch": 0, "val_samples": 0,
                   "workers": 4, "threads": 0, "sample_chunk": 1, "precision": "fp32"},
-        # 10 epochs of 30,000 random samples at batch 64, lr halved every 4 epochs: see results/student/README.md
-        "cpu": {"epochs": 10, "batch_size": 64, "lr": 1e-3, "lr_step_epochs": 4, "samples_per_epoch": 30_000, "val_samples": 2_000,
-                "workers": 1, "threads": 1, "sample_chunk": 4, "precision": "bf16"},
+        # 8 epochs of 20,000 random samples at batch 64, lr halved every 4 epochs, two training threads in bf16 beside one
+        # rendering worker: about 45-60 samples/s and 60 minutes on 2 cores running a plain matmul at 28 GFLOP/s
+        # (results/student/README.md)
+        "cpu": {"epochs": 8, "batch_size": 64, "lr": 1e-3, "lr_step_epochs": 4, "samples_per_epoch": 20_000, "val_samples": 2_000,
+                "workers": 1, "threads": 2, "sample_chunk": 4, "precision": "bf16"},
     }
     """Schedule per size preset (the model's widths are ``policies.student.model.STUDENT_PRESETS``)."""
     ROW_DEFAULTS: ClassVar[dict[str, Any]] = {"alignment": True, "feature_loss": "full", "feature_levels": 3, "coaching": "paced",
@@ -314,7 +316,6 @@ class StudentTask:
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
         from cat_gym.benchmark.open_loop import displacement_errors
-        from policies.losses import brake_labels
         from policies.teacher import select_command
 
         terms, student, teacher = self.loss_terms(model, batch, 0.0, coaching=False)  # validation: the plain distillation loss
@@ -327,12 +328,11 @@ class StudentTask:
         values.update(ade_m=float(ade.sum()), fde_m=float(fde.sum()), teacher_ade_m=float(teacher_ade.sum()),
                       command_accuracy=float((student["command_logits"].argmax(1) == batch["command"]).sum()))
         if "brake_logit" in student:
-            said, meant = student["brake_logit"] > 0.0, brake_labels(batch["target_speed"]) > 0.5
-            values["brake_accuracy"] = float((said == meant).sum())
+            values.update(brake_sums(student["brake_logit"], batch["target_speed"]))
         return values, n
 
     def finish_validation(self, metrics: dict[str, float]) -> dict[str, float]:
-        return metrics
+        return finish_brake_metrics(metrics)
 
     def command(self) -> str:
         return train_command(self.cfg)

@@ -238,7 +238,7 @@ class TeacherTask:
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
         from cat_gym.benchmark.open_loop import displacement_errors
-        from policies.losses import brake_labels, teacher_bc_loss
+        from policies.losses import teacher_bc_loss
         from policies.teacher import select_command
 
         out = self.forward(model, batch)
@@ -249,16 +249,11 @@ class TeacherTask:
         values.update(ade_m=float(ade.sum()), fde_m=float(fde.sum()),
                       command_accuracy=float((out["command_logits"].argmax(1) == batch["command"]).sum()))
         if "brake_logit" in out:
-            said, meant = out["brake_logit"] > 0.0, brake_labels(batch["target_speed"]) > 0.5
-            values.update(brake_accuracy=float((said == meant).sum()), brake_true_positive=float((said & meant).sum()),
-                          brake_said=float(said.sum()), brake_share=float(meant.sum()))
+            values.update(brake_sums(out["brake_logit"], batch["target_speed"]))
         return values, n
 
     def finish_validation(self, metrics: dict[str, float]) -> dict[str, float]:
-        if "brake_said" in metrics:
-            tp, said, meant = metrics.pop("brake_true_positive"), metrics.pop("brake_said"), metrics["brake_share"]
-            metrics.update(brake_precision=tp / max(said, 1e-12) if said else 0.0, brake_recall=tp / max(meant, 1e-12) if meant else 0.0)
-        return metrics
+        return finish_brake_metrics(metrics)
 
     def command(self) -> str:
         return train_command(self.cfg)
@@ -266,6 +261,23 @@ class TeacherTask:
     def close(self) -> None:
         for dataset in self._sets:
             dataset.close()
+
+
+def brake_sums(brake_logit, target_speed) -> dict[str, float]:
+    """Validation sums of a brake classifier against the expert's target speed (``finish_brake_metrics`` makes the ratios)."""
+    from policies.losses import brake_labels
+
+    said, meant = brake_logit > 0.0, brake_labels(target_speed) > 0.5
+    return {"brake_accuracy": float((said == meant).sum()), "brake_true_positive": float((said & meant).sum()),
+            "brake_said": float(said.sum()), "brake_share": float(meant.sum())}
+
+
+def finish_brake_metrics(metrics: dict[str, float]) -> dict[str, float]:
+    """``metrics`` (means of the sums) with the brake classifier's precision and recall in place of their counts."""
+    if "brake_said" in metrics:
+        tp, said, meant = metrics.pop("brake_true_positive"), metrics.pop("brake_said"), metrics["brake_share"]
+        metrics.update(brake_precision=tp / max(said, 1e-12) if said else 0.0, brake_recall=tp / max(meant, 1e-12) if meant else 0.0)
+    return metrics
 
 
 def train_teacher(cfg: TeacherTrainConfig, progress: bool = True) -> dict[str, Any]:

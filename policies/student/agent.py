@@ -22,17 +22,10 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "c
 def load_student(path: str | os.PathLike):
     """(model in eval mode, checkpoint dict) from a student checkpoint, read with ``weights_only=True``;
     ValueError for a file ``load_checkpoint`` refuses or weights that do not fit their model config."""
-    from cat_gym.training.common import load_checkpoint
+    from cat_gym.training.common import load_model
     from policies.student.model import Student, StudentConfig
 
-    ckpt = load_checkpoint(path, kind="student")
-    try:
-        model = Student(StudentConfig.from_dict(ckpt["model_config"]))
-        model.load_state_dict(ckpt["model"])
-    except (TypeError, ValueError, KeyError, RuntimeError) as exc:
-        raise ValueError(f"{path}: its student weights do not fit its model config ({type(exc).__name__}: {str(exc)[:300]})") from exc
-    model.eval()
-    return model, ckpt
+    return load_model(path, "student", lambda config: Student(StudentConfig.from_dict(config)))
 
 
 class StudentAgent(TeacherAgent):
