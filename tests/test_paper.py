@@ -1,6 +1,7 @@
 """``cat-gym paper``: the plan of a table, running what is missing once, and the written tables."""
 
 import argparse
+import json
 import shutil
 from pathlib import Path
 
@@ -59,3 +60,13 @@ def test_a_table_runs_its_missing_rows_once_then_writes_three_formats(folders, m
 
     monkeypatch.setattr("cat_gym.cli.main", no_run)
     assert paper.run_paper(args) == 0
+
+
+def test_the_open_loop_table_shows_ade_fde_and_collisions_of_its_rows(folders):
+    for name in ("teacher_full_open_loop", "cat_open_loop"):
+        shutil.copyfile(ROOT / f"results/canonical/{name}.json", folders / f"canonical/{name}.json")
+    md = paper.render("table2", "markdown")
+    teacher = json.loads((ROOT / "results/canonical/teacher_full_open_loop.json").read_text())["summary"]
+    assert "| Method | ADE (m) | FDE (m) | Collision (%) |" in md
+    assert f"| Teacher (full BEV) | {teacher['ade_m']:.2f} | {teacher['fde_m']:.2f} | {100 * teacher['collision_rate']:.2f} |" in md
+    assert "| CaT |" in md and "CaT w/o feature distillation" in md  # the missing row is listed after the table

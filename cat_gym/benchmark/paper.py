@@ -263,7 +263,7 @@ def render(table: str, fmt: str) -> str:
     open_loop = TABLES[table][0].open_loop
     if open_loop:
         header = ["Method", "ADE (m)", "FDE (m)", "Collision (%)"]
-        keys = (("ade", 2), ("fde", 2), ("collision_rate", 2))
+        keys = (("ade_m", 2), ("fde_m", 2), ("collision_rate", 2))
     else:
         header = ["Method", "DS", "RC", "IS", "Paper DS", "DS vs first row (paired)"]
     body = []

@@ -10,7 +10,7 @@ Measured in one run, with the trainer's own task (data pipeline, model, loss, op
 * ``gflop_per_sample``: the forward pass's floating-point operations per sample
   (``torch.utils.flop_counter``: matrix products and convolutions);
 * ``matmul_gflop_per_s``: a plain fp32 matrix product's speed at the run's threads, measured
-  in the run: the machine's speed at that moment (shared machines vary by 3x);
+  in the run: the machine's speed at that moment (a shared machine's varies);
 * ``reference``: the same model-only figure and GFLOP of a reference model in the
   same run, so a speed-up is read on one machine: for the teacher, the ``cpu`` teacher
   of before the trainer (a 7x7 stem, ResNet-18 stages and wider GRU heads); for the
@@ -74,7 +74,7 @@ def forward_gflop(model: torch.nn.Module, batch: dict[str, torch.Tensor], forwar
 
 def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
     """fp32 GFLOP/s of a plain (size x size) matrix product at this process's threads: how fast the machine is right
-    now, beside the figures of a run (the team's 2-core machines have given 22 to 77 per core)."""
+    now, to read the figures of a run against."""
     a, b = torch.randn(size, size), torch.randn(size, size)
     for _ in range(3):
         a @ b

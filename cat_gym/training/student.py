@@ -109,8 +109,7 @@ class StudentTrainConfig(SceneLogTrainConfig):
         "paper": {"epochs": 50, "batch_size": 48, "lr": 1e-3, "lr_step_epochs": 20, "samples_per_epoch": 0, "val_samples": 0,
                   "workers": 4, "threads": 0, "sample_chunk": 1, "precision": "fp32"},
         # 8 epochs of 20,000 random samples at batch 64, lr halved every 4 epochs, two training threads in bf16 beside one
-        # rendering worker: about 45-60 samples/s and 60 minutes on 2 cores running a plain matmul at 28 GFLOP/s
-        # (results/student/README.md)
+        # rendering worker: 47-78 samples/s, 50 minutes on 2 cores (results/student/README.md)
         "cpu": {"epochs": 8, "batch_size": 64, "lr": 1e-3, "lr_step_epochs": 4, "samples_per_epoch": 20_000, "val_samples": 2_000,
                 "workers": 1, "threads": 2, "sample_chunk": 4, "precision": "bf16"},
     }
