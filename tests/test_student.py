@@ -27,15 +27,7 @@ SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 """A student quick to run in tests (the cpu preset's images and BEV maps)."""
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread(one_torch_thread):
-    yield
-
-
-@pytest.fixture(scope="module")
-def logs(quick_logs):
-    """Two expert drives in Town02 (quick routes 0 and 1), as scene logs."""
-    return quick_logs
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cpu_config(**overrides) -> StudentConfig:
@@ -286,10 +278,10 @@ def test_every_ablation_resolves_to_its_rows_settings():
 
 
 @pytest.fixture(scope="module")
-def trained(logs, tmp_path_factory):
+def trained(quick_logs, tmp_path_factory):
     """A two-epoch run of a small student on the quick logs (the shipped teacher)."""
     out = tmp_path_factory.mktemp("student_run")
-    cfg = StudentTrainConfig(data=str(logs), out=str(out), epochs=2, samples_per_epoch=64, val_samples=32, batch_size=16, workers=0,
+    cfg = StudentTrainConfig(data=str(quick_logs), out=str(out), epochs=2, samples_per_epoch=64, val_samples=32, batch_size=16, workers=0,
                              model=SMALL)
     return cfg, train_student(cfg, progress=False)
 
@@ -305,9 +297,9 @@ def test_training_distils_the_teacher_and_writes_a_checkpoint_the_agent_loads(tr
     assert model.cfg.encoder_width == SMALL["encoder_width"]
 
 
-def test_a_few_steps_lower_the_students_loss(logs):
+def test_a_few_steps_lower_the_students_loss(quick_logs):
     torch.manual_seed(0)
-    task = StudentTask(StudentTrainConfig(data=str(logs), out="unused", workers=0, model=SMALL, coaching="none"))
+    task = StudentTask(StudentTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL, coaching="none"))
     train_set, _, _ = task.datasets()
     batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
     model = task.build_model()
@@ -324,9 +316,9 @@ def test_a_few_steps_lower_the_students_loss(logs):
     task.close()
 
 
-def test_paced_coaching_changes_the_targets_only_in_its_first_share_of_training(logs):
+def test_paced_coaching_changes_the_targets_only_in_its_first_share_of_training(quick_logs):
     torch.manual_seed(0)
-    task = StudentTask(StudentTrainConfig(data=str(logs), out="unused", workers=0, model=SMALL, epochs=10))
+    task = StudentTask(StudentTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL, epochs=10))
     train_set, _, _ = task.datasets()
     batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 8)][:8])
     model = task.build_model().eval()  # eval: the same forward pass each call
@@ -352,10 +344,10 @@ def test_the_cat_agent_drives_a_quick_route_end_to_end(trained, tmp_path):
         agent.act(None, {"bev": np.zeros((21, 96, 96), np.uint8), "goal": np.zeros(2, np.float32), "command": 3, "speed": np.zeros(1, np.float32)})
 
 
-def test_the_training_bench_measures_the_student_beside_its_teacher(logs, tmp_path):
+def test_the_training_bench_measures_the_student_beside_its_teacher(quick_logs, tmp_path):
     from cat_gym.training.bench import TrainBenchConfig, run_train_bench
 
-    result = run_train_bench(TrainBenchConfig(kind="student", data=str(logs), batches=2, batch_size=8, workers=0, precision="fp32"),
+    result = run_train_bench(TrainBenchConfig(kind="student", data=str(quick_logs), batches=2, batch_size=8, workers=0, precision="fp32"),
                              progress=False)
     assert result["kind"] == "student" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
     assert result["gflop_per_sample"] > result["reference"]["gflop_per_sample"] > 0
