@@ -688,3 +688,16 @@ def test_the_shipped_checkpoint_loads_and_drives_quick_routes_above_its_floor(tm
     assert [r["status"] for r in results["routes"]] == ["completed", "completed"]
     assert results["summary"]["ds_mean"] >= 80.0, results["summary"]
     assert results["provenance"]["checkpoint"] == "teacher_cpu_full.pt"
+
+
+def test_the_shipped_basic_teacher_loads_and_drives_quick_routes_above_its_floor(tmp_path):
+    """policies/checkpoints/teacher_cpu_basic.pt (results/teacher_cpu_basic.md): on quick routes 1 and 2 (repetition 0,
+    seed 0) it completes both with DS 80 or more on average (100 on each when shipped; 60 and 42 on routes 0 and 3)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "policies" / "checkpoints" / "teacher_cpu_basic.pt"
+    ckpt = torch.load(path, weights_only=True)
+    assert ckpt["kind"] == "teacher" and ckpt["model_config"]["bev_channels"] == "basic"
+    results = evaluate(EvalConfig(agent="teacher", checkpoint=str(path), suite="quick", routes=[1, 2], out=str(tmp_path / "ev")), progress=False)
+    assert [r["status"] for r in results["routes"]] == ["completed", "completed"]
+    assert results["summary"]["ds_mean"] >= 80.0, results["summary"]
