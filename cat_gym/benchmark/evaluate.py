@@ -345,11 +345,16 @@ def git_commit() -> str | None:
 
 def provenance(cfg: EvalConfig, checkpoint: str | None) -> dict:
     """DESIGN section 11: the command, commit, version and date of an evaluation, and the checkpoint file it drove."""
+    return run_provenance(eval_command(cfg), checkpoint)
+
+
+def run_provenance(command: str, checkpoint: str | None) -> dict:
+    """The provenance of any results file made by ``command`` (closed or open loop), with the checkpoint it used."""
     import datetime
 
     from cat_gym import __version__
 
-    out = {"command": eval_command(cfg), "commit": git_commit(), "cat_gym_version": __version__,
+    out = {"command": command, "commit": git_commit(), "cat_gym_version": __version__,
            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
     if checkpoint is not None:
         out.update(checkpoint=Path(checkpoint).name, checkpoint_sha256=file_sha256(checkpoint))

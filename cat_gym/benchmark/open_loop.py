@@ -264,14 +264,17 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
     def means(row: dict[str, float]) -> dict[str, Any]:
         return {"samples": int(row["samples"]), **{k: row[k] / row["samples"] for k in METRIC_KEYS}}
 
+    from cat_gym.benchmark.evaluate import run_provenance
+
     logs = [{"file": dataset.paths[i].name, **means(per_log[i])} for i in sorted(per_log)]
+    command = (f"cat-gym evaluate --agent {cfg.agent} --open-loop --data {cfg.data} --stride {cfg.stride}"
+               + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "") + f" --out {cfg.out}")
     results = {"agent": agent.name, "mode": MODE, "data": str(cfg.data), "checkpoint": cfg.checkpoint, "stride": cfg.stride,
                "num_logs": len(logs), "num_samples": len(indices), "summary": summarize_open_loop(logs),
                "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)},
                "turns": turn_summary(np.concatenate([p for p, _ in last_y]), np.concatenate([t for _, t in last_y])), "logs": logs,
-               "wall_s": round(time.perf_counter() - t0, 1),
-               "command": f"cat-gym evaluate --agent {cfg.agent} --open-loop --data {cfg.data} --stride {cfg.stride}"
-                          + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "") + f" --out {cfg.out}"}
+               "wall_s": round(time.perf_counter() - t0, 1), "command": command,
+               "provenance": run_provenance(command, getattr(agent, "checkpoint", None))}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / RESULTS, results)
