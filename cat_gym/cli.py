@@ -66,7 +66,8 @@ TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
 """Models of ``cat-gym train`` (DESIGN section 9)."""
 TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher"),
             "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student"),
-            "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl")}
+            "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl"),
+            "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc")}
 """The implemented kinds: module, config dataclass, train function."""
 
 

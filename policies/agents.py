@@ -37,6 +37,7 @@ AGENTS: dict[str, str] = {
     "teacher_rules": "policies.teacher_agent:TeacherRulesAgent",
     "cat": "policies.student.agent:StudentAgent",
     "rl_expert": "baselines.rl_expert.agent:RLExpertAgent",
+    "lbc": "baselines.lbc.agent:LbcAgent",
 }
 """Agents by name; ``expert_plan`` the expert's decisions turned into route waypoints and
 driven through the shared ``WaypointController`` (what a waypoint agent with the expert's
@@ -46,7 +47,8 @@ that follows its lane instead of the route (and so deviates from it), ``teacher`
 the trained privileged teacher's model alone (``checkpoint``: its ``best.pt``; default the
 shipped one), ``teacher_rules`` the same model inside rules that read its BEV (a separate row), ``cat`` the CaT student
 (``checkpoint``: its ``best.pt``, one per ablation row; default the shipped one), ``rl_expert`` the Roach-like
-PPO policy of ``cat-gym train rl`` (``checkpoint``: its zip; default the shipped one)."""
+PPO policy of ``cat-gym train rl`` (``checkpoint``: its zip; default the shipped one), ``lbc`` the LBC-like
+student of ``cat-gym train lbc`` (``checkpoint``: its ``best.pt``)."""
 
 
 def load_agent(name: str, **kwargs) -> Agent:

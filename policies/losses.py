@@ -182,6 +182,11 @@ def brake_bce(brake_logit: torch.Tensor, target_speed: torch.Tensor) -> torch.Te
     return F.binary_cross_entropy_with_logits(brake_logit.float(), brake_labels(target_speed), reduction="none")
 
 
+def soft_bce(brake_logit: torch.Tensor, probability: torch.Tensor) -> torch.Tensor:
+    """(B,) binary cross-entropy of a brake logit against a probability (another model's: output distillation)."""
+    return F.binary_cross_entropy_with_logits(brake_logit.float(), probability.float().detach(), reduction="none")
+
+
 def per_sample_command_bce(logits: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
     """(B,) ``command_bce`` per sample (mean over the six outputs)."""
     target = F.one_hot(command.long(), NUM_COMMANDS).to(torch.float32)

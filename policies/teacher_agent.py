@@ -31,6 +31,16 @@ from policies.controller import WaypointController
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_cpu_full.pt"
 """The teacher shipped with the project (``cat-gym train teacher --preset cpu --bev-channels full``, its ``best.pt``)."""
+SHIPPED_TEACHERS = {"full": SHIPPED_CHECKPOINT, "basic": SHIPPED_CHECKPOINT.parent / "teacher_cpu_basic.pt"}
+"""The shipped teacher of each BEV channel set that has one (``basic``: results/teacher_cpu_basic.md)."""
+
+
+def shipped_teacher(bev_channels: str) -> Path:
+    """The shipped teacher checkpoint of a BEV channel set; ValueError for one the project does not ship."""
+    if bev_channels not in SHIPPED_TEACHERS:
+        raise ValueError(f"no shipped teacher on the {bev_channels!r} BEV (shipped: {', '.join(SHIPPED_TEACHERS)}): train one with "
+                         f"`cat-gym train teacher --bev-channels {bev_channels}` and pass its best.pt as --teacher")
+    return SHIPPED_TEACHERS[bev_channels]
 
 
 def load_teacher(path: str | os.PathLike):

@@ -117,7 +117,8 @@ TABLES: dict[str, list[Row]] = {
         _teacher("basic"), _teacher("history"), _teacher("forecast"), _teacher("full"),
         Row("tcp", "TCP-like", None, "tcp", waits="waits for cat-gym train tcp, not built yet"),
         Row("bc", "Behaviour cloning", None, "bc", waits="waits for cat-gym train bc, not built yet"),
-        Row("lbc", "LBC-like", None, "lbc", waits="waits for cat-gym train lbc, not built yet"),
+        Row("lbc", "LBC-like", None, "lbc", f"{RUNS}/lbc/best.pt",
+            ("lbc", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/lbc")),
         *[_student(name, label, paper) for name, (label, paper) in STUDENT_ROWS.items()],
     ],
     "table2": [

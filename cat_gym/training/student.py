@@ -14,7 +14,8 @@ The student's config and task on the one trainer (``cat_gym.training.trainer``):
   10 soft-argmax keypoints; ``feature_loss`` picks the terms, ``feature_levels`` the
   levels), ``seg`` (cross-entropy against the classes of the logged BEV), ``command``
   (BCE against the recorded command) and ``brake`` (the brake classifier's BCE against
-  the expert's target speed), weighted and summed.
+  the expert's target speed, or the teacher's brake probability where the config's
+  ``BRAKE_TARGET`` says so), weighted and summed; a term of weight 0 is not computed.
 * Coaching (``coaching``): ``paced`` is CaT's Eq. 8: lambda falls from
   ``coaching_lambda0`` linearly to 0 by 30 % of training (batch by batch), and in each
   batch the samples whose ``out`` + ``feature`` loss is above the batch median get
@@ -104,6 +105,13 @@ class StudentTrainConfig(SceneLogTrainConfig):
     model: dict | None = None
     """Fields of policies.student.model.StudentConfig to change from the preset's, as JSON (e.g. {"points": 2})."""
 
+    KIND: ClassVar[str] = KIND
+    """The checkpoints' ``kind`` and the ``cat-gym train`` subcommand."""
+    ROWS: ClassVar[dict[str, dict[str, Any]]] = ABLATIONS
+    """The rows ``ablation`` may name."""
+    BRAKE_TARGET: ClassVar[str] = "expert"
+    """What the brake classifier learns: ``expert`` (the logged target speed: stop below 0.5 m/s) or ``teacher``
+    (the teacher's brake probability, a soft BCE: output distillation)."""
     SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
         # CaT: 50 epochs, Adam, batch 48, lr 1e-3 halved every 20 epochs
         "paper": {"epochs": 50, "batch_size": 48, "lr": 1e-3, "lr_step_epochs": 20, "samples_per_epoch": 0, "val_samples": 0,
@@ -119,9 +127,9 @@ class StudentTrainConfig(SceneLogTrainConfig):
     """The settings of the ``cat`` row, which the ablations change."""
 
     def resolved(self) -> StudentTrainConfig:
-        if self.ablation not in ABLATIONS:
-            raise ValueError(f"ablation={self.ablation!r} is invalid: expected one of {', '.join(ABLATIONS)}")
-        row = {**self.ROW_DEFAULTS, **{k: v for k, v in ABLATIONS[self.ablation].items() if k in self.ROW_DEFAULTS}}
+        if self.ablation not in self.ROWS:
+            raise ValueError(f"ablation={self.ablation!r} is invalid: expected one of {', '.join(self.ROWS)}")
+        row = {**self.ROW_DEFAULTS, **{k: v for k, v in self.ROWS[self.ablation].items() if k in self.ROW_DEFAULTS}}
         cfg = replace(self, **{k: v for k, v in row.items() if getattr(self, k) is None})
         return super(StudentTrainConfig, cfg).resolved()
 
@@ -148,17 +156,21 @@ class StudentTrainConfig(SceneLogTrainConfig):
 
 
 def train_command(cfg: StudentTrainConfig) -> str:
-    """The ``cat-gym train student`` command line of ``cfg``: a flag for every setting that differs from its ablation's."""
+    """The ``cat-gym train KIND`` command line of ``cfg``: a flag for every setting that differs from its row's."""
     cfg = cfg.resolved()
-    reference = StudentTrainConfig(preset=cfg.preset, ablation=cfg.ablation).resolved()
-    return command_line("cat-gym train student", replace(cfg, fresh=False), reference,
+    reference = type(cfg)(preset=cfg.preset, ablation=cfg.ablation).resolved()
+    return command_line(f"cat-gym train {cfg.KIND}", replace(cfg, fresh=False), reference,
                         always=("data", "preset", "teacher", "ablation", "out", "val_data"))
 
 
 def teacher_path(cfg: StudentTrainConfig) -> str:
-    from policies.teacher_agent import SHIPPED_CHECKPOINT
+    """The teacher checkpoint ``cfg`` distils: ``teacher``, or the shipped teacher of the row's BEV (``full`` unless the
+    row names ``teacher_bev``; only the ``full`` and ``basic`` teachers are shipped)."""
+    from policies.teacher_agent import shipped_teacher
 
-    return cfg.teacher if cfg.teacher is not None else str(SHIPPED_CHECKPOINT)
+    if cfg.teacher is not None:
+        return cfg.teacher
+    return str(shipped_teacher(cfg.ROWS[cfg.ablation].get("teacher_bev", "full")))
 
 
 def student_config(cfg: StudentTrainConfig, teacher_cfg):
@@ -170,7 +182,6 @@ def student_config(cfg: StudentTrainConfig, teacher_cfg):
 class StudentTask:
     """The student's model, data and loss for ``Trainer`` (see the module docstring)."""
 
-    kind = KIND
     best_metric = "ade_m"
 
     def __init__(self, cfg: StudentTrainConfig):
@@ -178,18 +189,20 @@ class StudentTask:
         from policies.teacher_agent import load_teacher
 
         self.cfg = cfg = cfg.resolved()
+        self.kind = cfg.KIND
         path = teacher_path(cfg)
         self.teacher, ckpt = load_teacher(path)
         for p in self.teacher.parameters():
             p.requires_grad_(False)
         self.teacher_cfg = self.teacher.cfg
-        needed = ABLATIONS[cfg.ablation].get("teacher_bev")
+        needed = cfg.ROWS[cfg.ablation].get("teacher_bev")
         if needed is not None and self.teacher_cfg.bev_channels != needed:
             raise ValueError(f"the {cfg.ablation} row distils a teacher on the {needed!r} BEV; {path} was trained on "
                              f"{self.teacher_cfg.bev_channels!r}: pass --teacher with a {needed} teacher's best.pt")
         self.teacher_sha256 = file_sha256(path)
         self.model_cfg = student_config(cfg, self.teacher_cfg)
-        terms = ["out"] + (["feature"] if cfg.feature_loss != "none" else []) + ["seg", "command"] + (["brake"] if self.model_cfg.brake_head else [])
+        terms = ["out"] + (["feature"] if cfg.feature_loss != "none" else []) + (["seg"] if cfg.seg_weight > 0 else []) \
+            + (["command"] if cfg.command_weight > 0 else []) + (["brake"] if self.model_cfg.brake_head else [])
         self.loss_names = ("total", *terms)
         self._sets: list = []
 
@@ -267,7 +280,7 @@ class StudentTask:
         import torch
 
         from policies.losses import (above_median, bev_segmentation, brake_bce, coached, coaching_lambda, per_sample_command_bce,
-                                     segmentation_ce)
+                                     segmentation_ce, soft_bce)
 
         cfg = self.cfg
         student, teacher = self.outputs(model, batch)
@@ -288,11 +301,16 @@ class StudentTask:
         terms = {"out": out}
         if feature is not None:
             terms["feature"] = feature
-        seg_target = bev_segmentation(batch["bev"], self.bev_indices(), self.model_cfg.seg_grid)
-        terms["seg"] = segmentation_ce(student["seg_logits"], seg_target)
-        terms["command"] = per_sample_command_bce(student["command_logits"], batch["command"])
+        if "seg" in self.loss_names:
+            seg_target = bev_segmentation(batch["bev"], self.bev_indices(), self.model_cfg.seg_grid)
+            terms["seg"] = segmentation_ce(student["seg_logits"], seg_target)
+        if "command" in self.loss_names:
+            terms["command"] = per_sample_command_bce(student["command_logits"], batch["command"])
         if "brake_logit" in student:
-            terms["brake"] = brake_bce(student["brake_logit"], batch["target_speed"])
+            if cfg.BRAKE_TARGET == "teacher":
+                terms["brake"] = soft_bce(student["brake_logit"], torch.sigmoid(teacher["brake_logit"]))
+            else:
+                terms["brake"] = brake_bce(student["brake_logit"], batch["target_speed"])
         terms["weight"] = weight
         return terms, student, teacher
 
