@@ -67,7 +67,8 @@ TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
 TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher"),
             "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student"),
             "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl"),
-            "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc")}
+            "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc"),
+            "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc")}
 """The implemented kinds: module, config dataclass, train function."""
 
 

@@ -361,3 +361,12 @@ def test_the_shipped_teacher_is_the_default_teacher():
     # the seg target uses the teacher's channels; a tiny check that logits and targets line up
     seg = bev_segmentation(torch.zeros(1, 21, 96, 96, dtype=torch.uint8), task.bev_indices(), 24)
     assert F.cross_entropy(torch.zeros(1, len(SEG_CLASSES), 24, 24), seg).item() == pytest.approx(np.log(len(SEG_CLASSES)))
+
+
+def test_the_feature_map_figure_draws_the_teacher_beside_each_student(trained, tmp_path):
+    from cat_gym.benchmark.report import figure_feature_maps
+
+    cfg, _ = trained
+    caption = figure_feature_maps(tmp_path / "maps.png", {"small student": f"{cfg.out}/best.pt"})
+    assert "small student" in caption and (tmp_path / "maps.png").stat().st_size > 1000
+    assert figure_feature_maps(tmp_path / "none.png", {}) is None and not (tmp_path / "none.png").exists()

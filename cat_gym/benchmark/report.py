@@ -2,7 +2,7 @@
 
 The page holds every table of ``cat-gym paper`` (the rows with canonical results; the
 missing ones listed), figures made here with matplotlib (the BEV's 21 channels as panels,
-the paper's Fig. 3; DS per canonical longest6 row with its spread over the repetitions;
+the paper's Fig. 3; the first distilled feature map of the teacher and the students, Fig. 4; DS per canonical longest6 row with its spread over the repetitions;
 the RL expert's learning curve and the one trainer's curves where runs have them), videos (each agent of
 ``FILMED_AGENTS`` on one ``quick`` route, filmed here, and the demo's where it has been
 run) and the command behind each figure and table. Everything the page shows lies beside ``index.html``; nothing is
@@ -103,6 +103,82 @@ def figure_ds_bars(path: Path) -> str | None:
     fig.tight_layout()
     _savefig(fig, path)
     return f"DS of each canonical {paper.SUITE} row (results/canonical/): mean and std over the repetitions."
+
+
+FEATURE_ROWS = {"CaT": "cat", "output-distilled (no FD)": "cat_no_fd", "no alignment": "cat_no_alignment_no_coaching"}
+"""The students of the feature-map figure (the paper's Fig. 4): label -> ``cat-gym paper`` row, whose run's ``best.pt``
+is drawn where it exists (CaT: else the shipped ``cat_cpu.pt``)."""
+
+
+def feature_checkpoints() -> dict[str, Path]:
+    """The checkpoints of ``FEATURE_ROWS`` that exist, by label."""
+    from policies.student.agent import SHIPPED_CHECKPOINT
+
+    found = {}
+    for label, row in FEATURE_ROWS.items():
+        path = paper.RUNS / row / "best.pt"
+        if not path.is_file() and row == "cat":
+            path = SHIPPED_CHECKPOINT
+        if path.is_file():
+            found[label] = path
+    return found
+
+
+def figure_feature_maps(path: Path, students: dict[str, Path], route: int = 1) -> str | None:
+    """The first distilled BEV feature map (level 1) of the shipped teacher beside the same map of each student in
+    ``students`` (label -> checkpoint), on one observation 8 s into ``quick`` route ``route`` with the expert driving:
+    each map's mean absolute activation over its channels, scaled to its own maximum (the paper's Fig. 4).
+    None when no student is given."""
+    if not students:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from cat_gym.benchmark.suites import get_suite
+    from cat_gym.envs.student import CatUrbanBothEnv
+    from cat_gym.sensors.colorize import colorize_bev
+    from policies.agents import load_agent
+    from policies.student.agent import load_student
+    from policies.teacher_agent import SHIPPED_CHECKPOINT, load_teacher
+
+    teacher, _ = load_teacher(SHIPPED_CHECKPOINT)
+    models = {label: load_student(ckpt)[0] for label, ckpt in students.items()}
+    camera_size = {tuple(m.cfg.camera_size) for m in models.values()}
+    if len(camera_size) != 1:
+        raise ValueError(f"the students read different camera sizes {sorted(camera_size)}: draw them in separate figures")
+    spec = get_suite("quick")[route]
+    env = CatUrbanBothEnv(traffic="dense", camera_size=camera_size.pop(), **teacher.cfg.env_settings())
+    agent = load_agent("expert")
+    obs, _ = env.reset(seed=0, options={"route": spec.build_route()})
+    agent.reset(env)
+    for _ in range(80):
+        obs, *_ = env.step(agent.act(env, obs))
+    env.close()
+    batch = {k: torch.as_tensor(obs[k]).unsqueeze(0) for k in ("bev", "rgb_left", "rgb_front", "rgb_right", "goal", "speed")}
+    maps = {}
+    with torch.no_grad():
+        maps["teacher (BEV)"] = teacher(batch["bev"], batch["speed"], batch["goal"])["features"][0][0]
+        for label, model in models.items():
+            maps[label] = model(batch["rgb_left"], batch["rgb_front"], batch["rgb_right"], batch["speed"], batch["goal"])["features"][0][0]
+    panels = 2 + len(maps)
+    fig, axes = plt.subplots(1, panels, figsize=(2.6 * panels, 3.2))
+    axes[0].imshow(obs["rgb_front"].transpose(1, 2, 0))
+    axes[0].set_title("front camera", fontsize=8)
+    axes[1].imshow(colorize_bev(obs["bev"]))
+    axes[1].set_title("teacher's BEV", fontsize=8)
+    for ax, (label, fmap) in zip(axes[2:], maps.items()):
+        energy = fmap.abs().mean(0)
+        ax.imshow((energy / energy.max().clamp_min(1e-12)).numpy(), cmap="magma", vmin=0, vmax=1)
+        ax.set_title(f"{label}\n{tuple(fmap.shape)}", fontsize=8)
+    for ax in axes:
+        ax.set_axis_off()
+    fig.tight_layout()
+    _savefig(fig, path)
+    return (f"The first distilled BEV feature map (mean |activation| over channels) of the shipped teacher and of "
+            + ", ".join(f"{label} ({ckpt})" for label, ckpt in students.items()) + f", 8 s into {spec.name} (the paper's Fig. 4).")
 
 
 FILMED_AGENTS = ("expert", "teacher", "rl_expert")
@@ -220,6 +296,9 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     curves = figure_training_curves(figures / "training_curves.png", runs)
     if curves:
         captions.append((f"{FIGURES}/training_curves.png", curves))
+    features = figure_feature_maps(figures / "feature_maps.png", feature_checkpoints())
+    if features:
+        captions.append((f"{FIGURES}/feature_maps.png", features))
     sections.append("<h2>Figures</h2>\n" + "\n".join(
         f"<figure><img src='{html.escape(src)}' alt='{html.escape(text)}'><figcaption>{html.escape(text)}</figcaption></figure>"
         for src, text in captions))

@@ -1,0 +1,65 @@
+"""The behaviour-cloning baseline: the teacher's BC task with the camera model, its flags, a few
+steps, a training run, its checkpoint and the ``bc`` agent."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from baselines.bc.agent import BcAgent, load_bc
+from baselines.bc.train import BcTask, BcTrainConfig, train_bc
+from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+from cat_gym.cli import build_parser
+from cat_gym.criteria.scoring import ROUTE_STATUSES
+from cat_gym.training.common import load_checkpoint
+from policies.student.model import PooledProjection
+
+SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_bc_is_the_camera_model_on_the_experts_labels_without_a_teacher():
+    task = BcTask(BcTrainConfig(model=SMALL))
+    model = task.build_model()
+    assert task.kind == "bc" and not hasattr(task, "teacher")
+    assert all(isinstance(level, PooledProjection) for level in model.levels)  # CILRS-like: no alignment by default
+    assert task.model_cfg.dataset_settings()["observation"] == "student"  # cameras only: no BEV is rendered
+    assert BcTask(BcTrainConfig(alignment=True, model=SMALL)).model_cfg.alignment is True
+    with pytest.raises(ValueError, match="unknown student setting"):
+        BcTrainConfig(model={"wheels": 4}).resolved()
+    args = build_parser().parse_args(["train", "bc", "--alignment", "--epochs", "2"])
+    assert args.kind == "bc" and args.alignment is True and args.epochs == 2
+
+
+def test_a_few_steps_lower_the_bc_loss(quick_logs):
+    torch.manual_seed(0)
+    task = BcTask(BcTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL))
+    train_set, _, _ = task.datasets()
+    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
+    assert "bev" not in batch and "rgb_front" in batch
+    model = task.build_model()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(12):
+        loss = task.loss(model, batch, 0)
+        optimizer.zero_grad()
+        loss["total"].backward()
+        optimizer.step()
+        losses.append({k: float(v.detach()) for k, v in loss.items()})
+    assert losses[-1]["total"] < 0.7 * losses[0]["total"] and losses[-1]["first_pass"] < losses[0]["first_pass"]
+    task.close()
+
+
+def test_a_bc_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_path):
+    cfg = BcTrainConfig(data=str(quick_logs), out=str(tmp_path / "run"), epochs=1, samples_per_epoch=64, val_samples=32, batch_size=16,
+                        workers=0, model=SMALL)
+    summary = train_bc(cfg, progress=False)
+    assert {"train_first_pass", "train_refine", "train_brake", "val_ade_m", "val_brake_accuracy"} <= set(summary["history"][0])
+    ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="bc")
+    assert ckpt["command"].startswith("cat-gym train bc")
+    model, _ = load_bc(f"{cfg.out}/best.pt")
+    assert model.cfg.alignment is False and BcAgent(checkpoint=f"{cfg.out}/best.pt").name == "bc"
+    results = evaluate(EvalConfig(agent="bc", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
+                       progress=False)
+    assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"
