@@ -68,7 +68,8 @@ TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train
             "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student"),
             "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl"),
             "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc"),
-            "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc")}
+            "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc"),
+            "tcp": ("baselines.tcp.train", "TcpTrainConfig", "train_tcp")}
 """The implemented kinds: module, config dataclass, train function."""
 
 

@@ -39,6 +39,7 @@ AGENTS: dict[str, str] = {
     "rl_expert": "baselines.rl_expert.agent:RLExpertAgent",
     "lbc": "baselines.lbc.agent:LbcAgent",
     "bc": "baselines.bc.agent:BcAgent",
+    "tcp": "baselines.tcp.agent:TcpAgent",
 }
 """Agents by name; ``expert_plan`` the expert's decisions turned into route waypoints and
 driven through the shared ``WaypointController`` (what a waypoint agent with the expert's
@@ -50,7 +51,7 @@ shipped one), ``teacher_rules`` the same model inside rules that read its BEV (a
 (``checkpoint``: its ``best.pt``, one per ablation row; default the shipped one), ``rl_expert`` the Roach-like
 PPO policy of ``cat-gym train rl`` (``checkpoint``: its zip; default the shipped one), ``lbc`` the LBC-like
 student of ``cat-gym train lbc`` and ``bc`` the behaviour-cloning camera model of ``cat-gym train bc``
-(``checkpoint``: the run's ``best.pt``)."""
+(``checkpoint``: the run's ``best.pt``), ``tcp`` the TCP-like model of ``cat-gym train tcp`` (its ``best.pt``)."""
 
 
 def load_agent(name: str, **kwargs) -> Agent:

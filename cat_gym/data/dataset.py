@@ -32,6 +32,8 @@ from cat_gym.world.towns import load_town
 from cat_gym.world.weather import WEATHER_NAMES
 
 OBSERVATIONS = ("teacher", "student", "both")
+FUTURE_ACTIONS, FUTURE_ACTION_TICKS = 3, 5
+"""``future_actions``: the actions logged 0.5, 1.0 and 1.5 s after a tick (TCP's future control steps)."""
 LOG_SUFFIX = ".h5"
 MAX_OPEN_LOGS = 32
 """Logs kept open per process (least recently used closed first)."""
@@ -105,7 +107,9 @@ class SceneLogDataset(Dataset):
     (C, H, W); ``rgb_*`` uint8 (3, H, W); ``goal`` float32 (2,); ``command`` int64 ();
     ``speed`` float32 (1,)) and the labels ``waypoints`` float32 (10, 2) (the ego's
     own future positions, ego frame, 0.25 s apart), ``waypoints_valid`` bool (),
-    ``action`` float32 (2,) (chosen at this tick), ``control`` float32 (3,)
+    ``action`` float32 (2,) (chosen at this tick), ``future_actions`` float32 (3, 2) (the
+    actions of the logged drive 0.5, 1.0 and 1.5 s later, held at the log's last action;
+    a displaced pose does not change them), ``control`` float32 (3,)
     ``[throttle, steer, brake]`` and every extra label of the logs (float32). Logs
     collected with the expert as labeller (``cat-gym collect --label expert``) carry the
     expert's plan, which is their ``waypoints`` (``SceneLog.waypoints``); they mix with
@@ -282,6 +286,9 @@ class SceneLogDataset(Dataset):
         out["waypoints"] = log.waypoints(t, from_pose=pose, lead_back=lead_back)
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
+        last = len(log) - 2  # the last tick has no action
+        out["future_actions"] = np.nan_to_num(np.stack([log.action(min(t + k * FUTURE_ACTION_TICKS, last))
+                                                        for k in range(1, FUTURE_ACTIONS + 1)]))
         out["control"] = log.control(t)
         labels = log.labels(t)
         out.update({name: labels[name] for name in self.label_names})

@@ -1,0 +1,115 @@
+"""The TCP-like baseline: the fusion rule on hand-made steer histories, the model's shapes per
+preset, its loss, a few steps, a training run, its checkpoint and the ``tcp`` agent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.tcp.agent import TcpAgent, controller_waypoints, load_tcp
+from baselines.tcp.fusion import Fusion, fuse, is_turning
+from baselines.tcp.losses import tcp_loss, tcp_waypoints
+from baselines.tcp.model import Tcp, TcpConfig, action_mean
+from baselines.tcp.train import TcpTask, TcpTrainConfig, train_tcp
+from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+from cat_gym.criteria.scoring import ROUTE_STATUSES
+from cat_gym.training.common import load_checkpoint
+
+SMALL = {"encoder_width": 8, "hidden_dim": 32, "measurement_dim": 16}
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def test_turning_means_more_than_10_of_the_last_20_steers_above_0_1():
+    assert not is_turning([0.5] * 10 + [0.0] * 10)
+    assert is_turning([0.0] * 9 + [-0.5] * 11)  # either direction counts
+    assert not is_turning([0.5] * 11 + [0.0] * 20)  # only the last 20 count
+    assert not is_turning([0.1] * 20)  # "exceed": 0.1 itself does not
+    control, trajectory = np.array([1.0, 1.0]), np.array([0.0, -1.0])
+    np.testing.assert_allclose(fuse(control, trajectory, turning=True), [0.7, 0.4], atol=1e-6)
+    np.testing.assert_allclose(fuse(control, trajectory, turning=False), [0.3, -0.4], atol=1e-6)
+    fusion = Fusion()
+    for _ in range(11):
+        fusion(np.array([0.5, 0.0]), np.array([0.5, 0.0]))
+    assert is_turning(fusion.steers)
+    np.testing.assert_allclose(fusion(control, trajectory), [0.7, 0.4], atol=1e-6)  # now fused as in a turn
+    fusion.reset()
+    np.testing.assert_allclose(fusion(control, trajectory), [0.3, -0.4], atol=1e-6)
+
+
+def test_the_trajectory_is_spaced_for_the_shared_controller():
+    out = controller_waypoints(np.array([[2.0, 0.0], [4.0, 1.0]]))
+    np.testing.assert_allclose(out, [[1.0, 0.0], [2.0, 0.0], [3.0, 0.5], [4.0, 1.0]])
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+def test_the_model_has_the_shapes_of_its_preset(preset):
+    cfg = TcpConfig.from_preset(preset)
+    assert cfg.camera_rig["fov_deg"] == 100.0 and cfg.env_settings()["camera_size"] == cfg.camera_size
+    model = Tcp(cfg).eval()
+    width, height = cfg.camera_size
+    with torch.no_grad():
+        out = model(torch.randint(0, 256, (2, 3, height, width), dtype=torch.uint8), torch.tensor([3.0, 0.0]), torch.randn(2, 2),
+                    torch.tensor([3, 0]))
+    assert out["waypoints"].shape == (2, 4, 2) and out["beta"].shape == (2, 4, 2, 2) and out["speed"].shape == (2,)
+    assert torch.all(out["beta"] > 1.0)  # unimodal Betas
+    actions = action_mean(out["beta"])
+    assert torch.all(actions.abs() < 1.0)
+    with pytest.raises(ValueError, match="rgb_front"):
+        model(torch.zeros(1, 3, 10, 10), torch.zeros(1), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long))
+    with pytest.raises(ValueError, match="unknown tcp setting"):
+        TcpConfig.from_preset(preset, wheels=4)
+
+
+def test_the_loss_is_zero_for_a_perfect_prediction():
+    waypoints = torch.arange(20.0).view(1, 10, 2)
+    batch = {"waypoints": waypoints, "action": torch.tensor([[0.2, -0.5]]), "future_actions": torch.tensor([[[0.0, 0.5]] * 3]),
+             "speed": torch.tensor([[4.0]])}
+    def beta_for(a):  # a Beta pair whose mean maps to action a
+        p = (a + 1.0) / 2.0
+        return torch.stack([2.0 * p, 2.0 * (1.0 - p)], -1)
+    perfect = {"waypoints": tcp_waypoints(waypoints, 4), "speed": torch.tensor([4.0]),
+               "beta": torch.stack([beta_for(batch["action"][0])] + [beta_for(batch["future_actions"][0, k]) for k in range(3)])[None]}
+    assert tcp_waypoints(waypoints, 4)[0, 0].tolist() == [2.0, 3.0]  # the 0.5 s waypoint
+    losses = tcp_loss(perfect, batch)
+    assert float(losses["total"]) == pytest.approx(0.0, abs=1e-5)
+    off = {**perfect, "speed": torch.tensor([5.0])}
+    assert float(tcp_loss(off, batch)["speed"]) == pytest.approx(1.0)
+
+
+def test_a_few_steps_lower_the_tcp_loss(quick_logs):
+    torch.manual_seed(0)
+    task = TcpTask(TcpTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL))
+    train_set, _, _ = task.datasets()
+    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
+    assert batch["future_actions"].shape == (12, 3, 2) and torch.isfinite(batch["future_actions"]).all()
+    model = task.build_model()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(15):
+        loss = task.loss(model, batch, 0)
+        optimizer.zero_grad()
+        loss["total"].backward()
+        optimizer.step()
+        losses.append({k: float(v.detach()) for k, v in loss.items()})
+    assert losses[-1]["total"] < 0.7 * losses[0]["total"] and losses[-1]["waypoint"] < losses[0]["waypoint"]
+    task.close()
+
+
+def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_path):
+    cfg = TcpTrainConfig(data=str(quick_logs), out=str(tmp_path / "run"), epochs=1, samples_per_epoch=64, val_samples=32, batch_size=16,
+                         workers=0, model=SMALL)
+    summary = train_tcp(cfg, progress=False)
+    assert {"train_waypoint", "train_control", "train_speed", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
+    ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="tcp")
+    assert ckpt["command"].startswith("cat-gym train tcp")
+    model, _ = load_tcp(f"{cfg.out}/best.pt")
+    assert model.cfg.hidden_dim == SMALL["hidden_dim"]
+    agent = TcpAgent(checkpoint=f"{cfg.out}/best.pt")
+    assert agent.env_settings["camera_rig"]["fov_deg"] == 100.0
+    with pytest.raises(ValueError, match="rgb_front"):
+        agent.act(None, {"bev": np.zeros((21, 96, 96), np.uint8)})
+    results = evaluate(EvalConfig(agent="tcp", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
+                       progress=False)
+    assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"
