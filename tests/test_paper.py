@@ -72,3 +72,16 @@ def test_the_open_loop_table_shows_ade_fde_and_collisions_of_its_rows(folders):
     assert "| Method | ADE (m) | FDE (m) | Collision (%) |" in md
     assert f"| Teacher (full BEV) | {teacher['ade_m']:.2f} | {teacher['fde_m']:.2f} | {100 * teacher['collision_rate']:.2f} |" in md
     assert "| CaT |" in md and "CaT w/o feature distillation" in md  # the missing row is listed after the table
+
+
+def test_the_papers_ordering_is_tested_pair_by_pair(folders, monkeypatch):
+    for name in ("expert", "teacher_full", "teacher_basic"):
+        shutil.copyfile(ROOT / f"results/canonical/{name}_longest6.json", folders / f"canonical/{name}_longest6.json")
+    monkeypatch.setattr(paper, "TABLES", {"t": [Row("expert", "Expert", 72.0, "expert"), Row("teacher_full", "Teacher", 80.0, "teacher"),
+                                                Row("teacher_basic", "Basic", 24.1, "teacher"), Row("cat", "CaT", 58.4, "cat")]})
+    found = paper.orderings("t")
+    assert [(o["higher"], o["lower"]) for o in found] == [("Teacher", "Expert"), ("Expert", "Basic")]  # CaT has no canonical file
+    assert found[0]["paper"] == pytest.approx(8.0) and found[0]["verdict"] == "reversed" and found[0]["paired"]["n"] == 108
+    assert found[1]["verdict"] == "holds" and found[1]["ours"] > 0
+    md = paper.render("t", "markdown")
+    assert "Teacher > Expert (paper +8.00): reversed" in md and "Expert > Basic" in md

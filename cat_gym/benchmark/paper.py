@@ -13,7 +13,9 @@ validation logs.
 Then the table is written as Markdown, CSV and LaTeX: per row DS, RC and IS (mean ± std
 over the repetitions), the paper's DS beside ours (REFERENCE.md; empty where it gives
 none), and the DS difference to the table's first row drive by drive (the same route and
-repetition: mean ± standard error), with the rows still missing listed below.
+repetition: mean ± standard error), then the paper's ordering tested (``orderings``: each
+pair of rows adjacent in the paper's DS, and whether ours keeps their order beyond two
+standard errors of the paired difference), with the rows still missing listed below.
 ``--dry-run`` lists what would run and about how long it takes on 2 cores (an
 evaluation's own ``elapsed_s`` where a run of the same agent exists, the estimates of
 ``MINUTES`` otherwise).
@@ -114,7 +116,7 @@ TABLES: dict[str, list[Row]] = {
         Row("expert", "Expert (privileged rules)", 72.0, "expert"),
         Row("rl_expert", "Roach-like RL expert", 60.1, "rl_expert", f"{RUNS}/rl_expert/best.zip",
             ("rl", "--out", f"{RUNS}/rl_expert", "--steps", "10000000")),
-        _teacher("basic"), _teacher("history"), _teacher("forecast"), _teacher("full"),
+        _teacher("basic", 24.1), _teacher("history", 52.8), _teacher("forecast", 65.7), _teacher("full", 73.3),
         Row("tcp", "TCP-like", None, "tcp", f"{RUNS}/tcp/best.pt",
             ("tcp", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/tcp")),
         Row("bc", "Behaviour cloning", None, "bc", f"{RUNS}/bc/best.pt",
@@ -259,6 +261,45 @@ def table_rows(table: str) -> list[dict[str, Any]]:
     return rows
 
 
+def orderings(table: str) -> list[dict[str, Any]]:
+    """The paper's ordering of a closed-loop table, tested: the rows that have both a paper DS and a canonical file,
+    sorted by the paper's DS, and for each adjacent pair (``higher``, ``lower`` in the paper) our DS difference
+    ``higher - lower`` (``ours``), the drive-by-drive difference where they share drives (``paired``: mean, se, n) and
+    ``verdict``: ``holds`` or ``reversed`` where the paired mean lies more than two standard errors from 0 (the
+    means' difference where they share no drives), else ``within noise``."""
+    if TABLES[table][0].open_loop:
+        return []
+    rows = []
+    for row in TABLES[table]:
+        if row.paper is not None and row.canonical.is_file():
+            rows.append((row, load_results(row.canonical)))
+    rows.sort(key=lambda item: -item[0].paper)
+    out = []
+    for (high, high_data), (low, low_data) in zip(rows, rows[1:]):
+        ours = high_data["summary"]["ds_mean"] - low_data["summary"]["ds_mean"]
+        try:
+            paired = paired_differences(low_data, high_data)["all"]
+        except ValueError:
+            paired = None
+        if paired is not None and paired["n"] > 1:
+            verdict = "within noise" if abs(paired["mean"]) <= 2.0 * paired["se"] else ("holds" if paired["mean"] > 0 else "reversed")
+        else:
+            verdict = "holds" if ours > 0 else "reversed"
+        out.append({"higher": high.label, "lower": low.label, "paper": high.paper - low.paper, "ours": ours, "paired": paired,
+                    "verdict": verdict})
+    return out
+
+
+def ordering_lines(table: str) -> list[str]:
+    """``orderings(table)`` as sentences."""
+    lines = []
+    for o in orderings(table):
+        p = o["paired"]
+        measured = f"{o['ours']:+.1f}" + (f" (paired {p['mean']:+.1f} ± {p['se']:.1f}, {p['n']} drives)" if p else "")
+        lines.append(f"{o['higher']} > {o['lower']} (paper {o['paper']:+.2f}): {o['verdict']}, ours {measured}")
+    return lines
+
+
 def render(table: str, fmt: str) -> str:
     """The table in ``markdown``, ``csv``, ``latex`` or ``html`` (the results page's), the rows
     still missing listed after it (all but CSV)."""
@@ -307,9 +348,12 @@ def render(table: str, fmt: str) -> str:
         return latex_escape(text) if fmt == "latex" and not isinstance(c, tuple) else text
 
     waits = [f"{row.label}: {row.waits or 'not evaluated yet (cat-gym paper ' + table + ' runs it)'}" for row in missing]
+    ordered = ordering_lines(table)
     if fmt == "markdown":
         lines = ["| " + " | ".join(header) + " |", "|:---|" + "---:|" * (len(header) - 1)]
         lines += ["| " + " | ".join(cell(c) for c in cells) + " |" for cells in body]
+        if ordered:
+            lines += ["", "The paper's ordering (adjacent rows by its DS):", ""] + [f"- {line}" for line in ordered]
         if waits:
             lines += ["", "Missing rows: " + "; ".join(waits) + "."]
         return "\n".join(lines) + "\n"
@@ -324,6 +368,9 @@ def render(table: str, fmt: str) -> str:
         lines = ["<table>", "<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>"]
         lines += ["<tr>" + "".join(f"<td>{cell(c)}</td>" for c in cells) + "</tr>" for cells in body]
         lines.append("</table>")
+        if ordered:
+            lines.append("<p>The paper's ordering (adjacent rows by its DS):</p><ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in ordered)
+                         + "</ul>")
         if waits:
             lines.append("<p class='missing'>" + html.escape("Missing rows: " + "; ".join(waits) + ".") + "</p>")
         return "\n".join(lines) + "\n"

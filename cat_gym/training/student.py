@@ -116,9 +116,10 @@ class StudentTrainConfig(SceneLogTrainConfig):
         # CaT: 50 epochs, Adam, batch 48, lr 1e-3 halved every 20 epochs
         "paper": {"epochs": 50, "batch_size": 48, "lr": 1e-3, "lr_step_epochs": 20, "samples_per_epoch": 0, "val_samples": 0,
                   "workers": 4, "threads": 0, "sample_chunk": 1, "precision": "fp32"},
-        # 8 epochs of 20,000 random samples at batch 64, lr halved every 4 epochs, two training threads in bf16 beside one
-        # rendering worker: 47-78 samples/s, 50 minutes on 2 cores (results/student/README.md)
-        "cpu": {"epochs": 8, "batch_size": 64, "lr": 1e-3, "lr_step_epochs": 4, "samples_per_epoch": 20_000, "val_samples": 2_000,
+        # 8 epochs of 30,000 random samples at batch 64, lr halved every 4 epochs, two training threads in bf16 beside one
+        # rendering worker: 119 samples/s end to end on an idle machine (results/bench_train_student.json), so about 35
+        # minutes; a shared machine was 2-5 times slower (results/student/README.md)
+        "cpu": {"epochs": 8, "batch_size": 64, "lr": 1e-3, "lr_step_epochs": 4, "samples_per_epoch": 30_000, "val_samples": 2_000,
                 "workers": 1, "threads": 2, "sample_chunk": 4, "precision": "bf16"},
     }
     """Schedule per size preset (the model's widths are ``policies.student.model.STUDENT_PRESETS``)."""
