@@ -35,6 +35,18 @@ SHIPPED_TEACHERS = {"full": SHIPPED_CHECKPOINT, "basic": SHIPPED_CHECKPOINT.pare
 """The shipped teacher of each BEV channel set that has one (``basic``: results/teacher_cpu_basic.md)."""
 
 
+def checkpoint_path(checkpoint: str | os.PathLike | None, shipped: Path, name: str, train_hint: str) -> Path:
+    """The checkpoint a learned agent loads: ``checkpoint``, or its ``shipped`` one when None; FileNotFoundError when
+    the file is not there (for the shipped one, with the command ``train_hint`` that makes it)."""
+    path = Path(checkpoint) if checkpoint is not None else shipped
+    if not path.is_file():
+        if checkpoint is None:
+            raise FileNotFoundError(f"the shipped {name} checkpoint {path} is not there yet: train one with `{train_hint}` and pass "
+                                    "--checkpoint with its best.pt (or copy that file to the path above)")
+        raise FileNotFoundError(f"no {name} checkpoint at {path}")
+    return path
+
+
 def shipped_teacher(bev_channels: str) -> Path:
     """The shipped teacher checkpoint of a BEV channel set; ValueError for one the project does not ship."""
     if bev_channels not in SHIPPED_TEACHERS:
@@ -141,12 +153,7 @@ class TeacherAgent:
                  brake_threshold: float | None = 0.5, forward_batch: int = 16):
         from cat_gym.training.common import set_threads
 
-        path = Path(checkpoint) if checkpoint is not None else self.shipped_checkpoint
-        if not path.is_file():
-            if checkpoint is None:
-                raise FileNotFoundError(f"the shipped {self.name} checkpoint {path} is not there yet: train one with "
-                                        f"`{self.train_hint}` and pass --checkpoint with its best.pt (or copy that file to the path above)")
-            raise FileNotFoundError(f"no {self.name} checkpoint at {path}")
+        path = checkpoint_path(checkpoint, self.shipped_checkpoint, self.name, self.train_hint)
         if brake_threshold is not None and (isinstance(brake_threshold, bool) or not isinstance(brake_threshold, (int, float))
                                             or not brake_threshold >= 0.0):
             raise ValueError(f"brake_threshold={brake_threshold!r} is invalid: expected a probability >= 0 (or None to ignore the classifier)")

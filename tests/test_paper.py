@@ -26,7 +26,9 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
     assert paper.run_paper(argparse.Namespace(table="table1", dry_run=True, out=str(folders / "out"))) == 0
     text = capsys.readouterr().out
     assert "15 rows, 1 done" in text
-    assert "cat-gym train rl --out" in text and "cat-gym train teacher --data data/train" in text and "--bev-channels basic" in text
+    assert "cat-gym train rl --out" in text and "cat-gym train teacher --data data/train" in text and "--bev-channels forecast" in text
+    # the basic teacher's row is the shipped basic teacher, which the LBC-like row distils: evaluated, not trained again
+    assert "--bev-channels basic" not in text and "--checkpoint policies/checkpoints/teacher_cpu_basic.pt" in text
     assert "cat-gym evaluate --agent teacher --suite longest6 --repetitions 3" in text
     assert "waits for" not in text  # every trainer of table 1 is built
     for kind in ("tcp", "bc", "lbc"):

@@ -11,10 +11,10 @@ aligned model, trained on the labels alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from cat_gym.training.config import command_line
+from cat_gym.training.config import train_command_line
 from cat_gym.training.student import StudentTrainConfig
 from cat_gym.training.teacher import SceneLogTrainConfig, TeacherTask
 
@@ -52,22 +52,14 @@ def model_config(cfg: BcTrainConfig):
     return StudentConfig.for_teacher(TeacherConfig.from_preset(cfg.preset, "full"), cfg.preset, alignment=cfg.alignment, **(cfg.model or {}))
 
 
-def train_command(cfg: BcTrainConfig) -> str:
-    cfg = cfg.resolved()
-    reference = BcTrainConfig(preset=cfg.preset).resolved()
-    return command_line(f"cat-gym train {KIND}", replace(cfg, fresh=False), reference, always=("data", "preset", "out", "val_data"))
-
-
 class BcTask(TeacherTask):
     """``TeacherTask`` (data, loss, validation) with the camera model."""
 
     kind = KIND
 
-    def __init__(self, cfg: BcTrainConfig):
-        self.cfg = cfg.resolved()
-        self.model_cfg = model_config(self.cfg)
-        self.loss_names = ("total", "first_pass", "refine", "command") + (("brake",) if self.model_cfg.brake_head else ())
-        self._sets = []
+    @staticmethod
+    def build_model_config(cfg):
+        return model_config(cfg)
 
     def build_model(self):
         from policies.student.model import Student
@@ -82,7 +74,7 @@ class BcTask(TeacherTask):
         return {k: (v.float() if isinstance(v, torch.Tensor) else v) for k, v in out.items()}
 
     def command(self) -> str:
-        return train_command(self.cfg)
+        return train_command_line(KIND, self.cfg)
 
 
 def train_bc(cfg: BcTrainConfig, progress: bool = True) -> dict[str, Any]:

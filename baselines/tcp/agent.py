@@ -3,8 +3,10 @@ fusion of its control branch (the mean of each Beta, the action now) and its tra
 waypoints through the shared ``WaypointController``) out.
 
 Of the shared driving rules (DESIGN section 5) it applies the controller to its trajectory, with its
-speed cap and creep rule, and the 35 km/h cap to the fused action (no throttle above it). Nothing
-privileged. One route at a time (no lockstep batches).
+speed cap and creep rule; to the fused action the controller's 35 km/h cap (no throttle above it)
+and, while the controller creeps, the trajectory's acceleration (the creep rule is not diluted by
+the fusion). TCP's fusion is part of its model's output, not a rule on top: it reads only the two
+branches. Nothing privileged. One route at a time (no lockstep batches).
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ from policies.controller import WaypointController
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" / "checkpoints" / "tcp_cpu.pt"
 """The TCP-like model shipped with the project (``cat-gym train tcp --preset cpu``, its ``best.pt``)."""
-MAX_SPEED_MPS = 35.0 / 3.6
 TRAIN_HINT = "cat-gym train tcp --data data/train --val-data data/val --preset cpu --out runs/tcp"
 
 
@@ -53,13 +54,9 @@ class TcpAgent:
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None):
         from cat_gym.training.common import set_threads
+        from policies.teacher_agent import checkpoint_path
 
-        path = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
-        if not path.is_file():
-            if checkpoint is None:
-                raise FileNotFoundError(f"the shipped tcp checkpoint {path} is not there yet: train one with `{TRAIN_HINT}` and pass "
-                                        "--checkpoint with its best.pt")
-            raise FileNotFoundError(f"no tcp checkpoint at {path}")
+        path = checkpoint_path(checkpoint, SHIPPED_CHECKPOINT, self.name, TRAIN_HINT)
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = load_tcp(path)
@@ -87,9 +84,12 @@ class TcpAgent:
                          torch.tensor([int(obs["command"])]))
         control_action = action_mean(out["beta"][0, 0]).numpy()
         waypoints = out["waypoints"][0].numpy()
+        creeping = self.controller.creeping(speed)
         trajectory_action = self.controller.control(controller_waypoints(waypoints), speed)
         action = self.fusion(control_action, trajectory_action)
-        if speed > MAX_SPEED_MPS:
+        if creeping:  # the shared creep rule frees a car that stood too long, whatever the control branch says
+            action[1] = trajectory_action[1]
+        if speed > self.controller.max_speed_mps:
             action[1] = min(action[1], 0.0)
         self.info = {"waypoints": waypoints, "control_action": control_action, "trajectory_action": trajectory_action}
         return np.clip(action, -1.0, 1.0).astype(np.float32)

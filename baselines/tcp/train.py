@@ -1,18 +1,19 @@
 """``cat-gym train tcp``: the TCP-like model on the one trainer.
 
 Data: the teacher's scene-log sampling (``SceneLogTrainConfig``) rendered as the front camera
-of ``TcpConfig``'s wide rig, with ``pose_fraction`` 0 by default: a displaced pose would need
-the expert's actions from that pose, which the logs do not hold (its waypoints lead back,
-its actions would not). Loss: ``baselines.tcp.losses.tcp_loss``. Validation: the loss terms,
+of ``TcpConfig``'s wide rig, with ``pose_fraction`` 0 by default (a displaced pose would need
+the expert's actions from that pose, which the logs do not hold: its waypoints lead back,
+its actions would not) and ``speed_dropout`` 0 (the speed is the speed head's label); only
+expert drives (a log driven by another agent holds that agent's actions). Loss: ``baselines.tcp.losses.tcp_loss``. Validation: the loss terms,
 ADE / FDE of the 4 waypoints against the logged ones, and the L1 of the action now.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from cat_gym.training.config import command_line
+from cat_gym.training.config import train_command_line
 from cat_gym.training.student import StudentTrainConfig
 from cat_gym.training.teacher import SceneLogTrainConfig, TeacherTask
 
@@ -28,6 +29,9 @@ class TcpTrainConfig(SceneLogTrainConfig):
     pose_fraction: float = 0.0
     """Share of the moving training samples seen from a displaced ego pose (0: none; the logs hold no expert actions for
     displaced poses, which the control branch learns)."""
+    speed_dropout: float = 0.0
+    """Share of the training samples whose speed input is hidden (0: none; the speed head learns the speed, and TCP
+    feeds it)."""
     model: dict | None = None
     """Fields of baselines.tcp.model.TcpConfig to change from the preset's, as JSON (e.g. {"hidden_dim": 64})."""
 
@@ -52,22 +56,29 @@ def model_config(cfg: TcpTrainConfig):
     return TcpConfig.from_preset(cfg.preset, **(cfg.model or {}))
 
 
-def train_command(cfg: TcpTrainConfig) -> str:
-    cfg = cfg.resolved()
-    reference = TcpTrainConfig(preset=cfg.preset).resolved()
-    return command_line(f"cat-gym train {KIND}", replace(cfg, fresh=False), reference, always=("data", "preset", "out", "val_data"))
-
-
 class TcpTask(TeacherTask):
-    """``TeacherTask``'s data with the TCP-like model and loss."""
+    """``TeacherTask``'s data with the TCP-like model and loss; it refuses logs whose actions are not all the expert's."""
 
     kind = KIND
 
     def __init__(self, cfg: TcpTrainConfig):
-        self.cfg = cfg.resolved()
-        self.model_cfg = model_config(self.cfg)
+        super().__init__(cfg)
         self.loss_names = ("total", "waypoint", "control", "speed")
-        self._sets = []
+
+    @staticmethod
+    def build_model_config(cfg):
+        return model_config(cfg)
+
+    def datasets(self):
+        train, val, data = super().datasets()
+        for dataset in self._sets:
+            for k in range(len(dataset.ticks_per_log)):
+                log = dataset.log(k)
+                if log.has_plan:
+                    raise ValueError(f"{log.path} was driven by another agent with the expert as labeller: its actions are not the "
+                                     "expert's, which the control branch learns; train tcp on expert drives (cat-gym collect)")
+            dataset.close()  # forked workers should not inherit open files
+        return train, val, data
 
     def build_model(self):
         from baselines.tcp.model import Tcp
@@ -100,7 +111,7 @@ class TcpTask(TeacherTask):
         return metrics
 
     def command(self) -> str:
-        return train_command(self.cfg)
+        return train_command_line(KIND, self.cfg)
 
 
 def train_tcp(cfg: TcpTrainConfig, progress: bool = True) -> dict[str, Any]:

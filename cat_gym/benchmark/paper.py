@@ -59,7 +59,8 @@ class Row:
     """The row's canonical name: its file is ``results/canonical/NAME_longest6.json``."""
     label: str
     paper: float | None = None
-    """The paper's DS for this row (REFERENCE.md), None where it gives none."""
+    """The paper's DS for this row (REFERENCE.md; the four teachers' are CaT's Table 1 as the teacher issue quotes them),
+    None where it gives none."""
     agent: str | None = None
     checkpoint: str | None = None
     """The checkpoint the evaluation drives (None: the agent's shipped one)."""
@@ -83,6 +84,8 @@ def _teacher(channels: str, paper: float | None = None) -> Row:
              "--out", f"{RUNS}/teacher_{channels}")
     if channels == "full":  # the shipped checkpoint is this row's
         return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher")
+    if channels == "basic":  # so is the shipped basic teacher's (the LBC-like row distils it)
+        return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher", "policies/checkpoints/teacher_cpu_basic.pt")
     return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher", checkpoint, train)
 
 

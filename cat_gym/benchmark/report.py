@@ -146,11 +146,11 @@ def figure_feature_maps(path: Path, students: dict[str, Path], route: int = 1) -
 
     teacher, _ = load_teacher(SHIPPED_CHECKPOINT)
     models = {label: load_student(ckpt)[0] for label, ckpt in students.items()}
-    camera_size = {tuple(m.cfg.camera_size) for m in models.values()}
-    if len(camera_size) != 1:
-        raise ValueError(f"the students read different camera sizes {sorted(camera_size)}: draw them in separate figures")
+    settings = [m.cfg.env_settings() for m in models.values()]
+    if any(s != settings[0] for s in settings):
+        raise ValueError(f"the students read different cameras {settings}: draw them in separate figures")
     spec = get_suite("quick")[route]
-    env = CatUrbanBothEnv(traffic="dense", camera_size=camera_size.pop(), **teacher.cfg.env_settings())
+    env = CatUrbanBothEnv(traffic="dense", **settings[0], **teacher.cfg.env_settings())
     agent = load_agent("expert")
     obs, _ = env.reset(seed=0, options={"route": spec.build_route()})
     agent.reset(env)
@@ -177,7 +177,7 @@ def figure_feature_maps(path: Path, students: dict[str, Path], route: int = 1) -
         ax.set_axis_off()
     fig.tight_layout()
     _savefig(fig, path)
-    return (f"The first distilled BEV feature map (mean |activation| over channels) of the shipped teacher and of "
+    return ("The first distilled BEV feature map (mean |activation| over channels) of the shipped teacher and of "
             + ", ".join(f"{label} ({ckpt})" for label, ckpt in students.items()) + f", 8 s into {spec.name} (the paper's Fig. 4).")
 
 

@@ -286,7 +286,7 @@ class SceneLogDataset(Dataset):
         out["waypoints"] = log.waypoints(t, from_pose=pose, lead_back=lead_back)
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
-        last = len(log) - 2  # the last tick has no action
+        last = max(len(log) - 2, 0)  # the last tick has no action
         out["future_actions"] = np.nan_to_num(np.stack([log.action(min(t + k * FUTURE_ACTION_TICKS, last))
                                                         for k in range(1, FUTURE_ACTIONS + 1)]))
         out["control"] = log.control(t)

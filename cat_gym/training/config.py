@@ -122,6 +122,13 @@ def command_line(prefix: str, cfg: Any, reference: Any, always: Iterable[str] = 
     return " ".join(parts)
 
 
+def train_command_line(kind: str, cfg: Any, always: Iterable[str] = ("data", "preset", "out", "val_data")) -> str:
+    """The ``cat-gym train KIND`` command line of a resolved config: the ``always`` flags and a flag for every other
+    setting that differs from the defaults of ``cfg``'s class at its preset."""
+    reference = type(cfg)(preset=cfg.preset).resolved()
+    return command_line(f"cat-gym train {kind}", dataclasses.replace(cfg, fresh=False), reference, always=always)
+
+
 PRECISIONS = ("fp32", "bf16")
 
 

@@ -15,7 +15,8 @@ The student's config and task on the one trainer (``cat_gym.training.trainer``):
   levels), ``seg`` (cross-entropy against the classes of the logged BEV), ``command``
   (BCE against the recorded command) and ``brake`` (the brake classifier's BCE against
   the expert's target speed, or the teacher's brake probability where the config's
-  ``BRAKE_TARGET`` says so), weighted and summed; a term of weight 0 is not computed.
+  ``BRAKE_TARGET`` says so), weighted and summed; a segmentation or command term of weight
+  0 is not computed.
 * Coaching (``coaching``): ``paced`` is CaT's Eq. 8: lambda falls from
   ``coaching_lambda0`` linearly to 0 by 30 % of training (batch by batch), and in each
   batch the samples whose ``out`` + ``feature`` loss is above the batch median get
@@ -202,6 +203,9 @@ class StudentTask:
                              f"{self.teacher_cfg.bev_channels!r}: pass --teacher with a {needed} teacher's best.pt")
         self.teacher_sha256 = file_sha256(path)
         self.model_cfg = student_config(cfg, self.teacher_cfg)
+        if cfg.BRAKE_TARGET == "teacher" and self.model_cfg.brake_head and not self.teacher_cfg.brake_head:
+            raise ValueError(f"the {cfg.KIND} student's brake classifier learns the teacher's brake probability, and {path} has no "
+                             """brake classifier: pass a teacher with one, or --model '{"brake_head": false}'""")
         terms = ["out"] + (["feature"] if cfg.feature_loss != "none" else []) + (["seg"] if cfg.seg_weight > 0 else []) \
             + (["command"] if cfg.command_weight > 0 else []) + (["brake"] if self.model_cfg.brake_head else [])
         self.loss_names = ("total", *terms)

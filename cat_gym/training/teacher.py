@@ -19,13 +19,13 @@ The teacher's config and task on the one trainer (``cat_gym.training.trainer``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from cat_gym.training.config import TrainConfig, command_line
+from cat_gym.training.config import TrainConfig, train_command_line
 
 if TYPE_CHECKING:  # torch and the data pipeline load when a run starts, not when the command line builds its flags
     import torch
@@ -120,9 +120,7 @@ class TeacherTrainConfig(SceneLogTrainConfig):
 def train_command(cfg: TeacherTrainConfig) -> str:
     """The ``cat-gym train teacher`` command line of ``cfg``: its data, preset, channels and
     output, and a flag for every setting that differs from the preset's default."""
-    cfg = cfg.resolved()
-    reference = TeacherTrainConfig(preset=cfg.preset).resolved()
-    return command_line("cat-gym train teacher", replace(cfg, fresh=False), reference, always=("data", "preset", "bev_channels", "out", "val_data"))
+    return train_command_line(KIND, cfg.resolved(), always=("data", "preset", "bev_channels", "out", "val_data"))
 
 
 def model_config(cfg: TeacherTrainConfig):
@@ -183,9 +181,14 @@ class TeacherTask:
 
     def __init__(self, cfg: TeacherTrainConfig):
         self.cfg = cfg.resolved()
-        self.model_cfg = model_config(self.cfg)
+        self.model_cfg = self.build_model_config(self.cfg)
         self.loss_names = ("total", "first_pass", "refine", "command") + (("brake",) if self.model_cfg.brake_head else ())
         self._sets: list[SceneLogDataset] = []
+
+    @staticmethod
+    def build_model_config(cfg):
+        """The model config of a resolved training config (a task on other models overrides this)."""
+        return model_config(cfg)
 
     def model_config(self) -> dict[str, Any]:
         return self.model_cfg.as_dict()
