@@ -204,6 +204,16 @@ def deformable_sample(value: torch.Tensor, locations: torch.Tensor, weights: tor
     return (samples * wts).sum(dim=(1, 5)).permute(0, 3, 1, 2).reshape(b, q, heads * c)
 
 
+def masked_softmax(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Softmax over the last dimension of ``logits`` among the entries ``mask`` (broadcast) allows; all zeros where it
+    allows none. Written out (max, exp, sum): torch's softmax over a last dimension this short (4-12) was 3 times slower
+    here."""
+    logits = logits.masked_fill(~mask, float("-inf"))
+    peak = logits.detach().amax(-1, keepdim=True).clamp_min(torch.finfo(logits.dtype).min)
+    e = (logits - peak).exp()
+    return e / e.sum(-1, keepdim=True).clamp_min(torch.finfo(logits.dtype).tiny)
+
+
 class DeformableAttention(nn.Module):
     """Deformable attention (Zhu et al.'s, as BEVFormer uses it) from queries into ``views`` value maps.
 
@@ -249,8 +259,7 @@ class DeformableAttention(nn.Module):
         locations = self.reference.view(1, q, 1, v, 1, 2).to(query.dtype) + self.offsets(query).view(b, q, self.heads, v, p, 2) * cell
         logits = self.weights(query).view(b, q, self.heads, v * p).float()
         mask = self.valid.view(1, q, 1, v, 1).expand(1, q, 1, v, p).reshape(1, q, 1, v * p)
-        weights = torch.softmax(logits.masked_fill(~mask, float("-inf")), dim=-1).nan_to_num(0.0)  # no valid view: all zeros
-        return locations, weights.view(b, q, self.heads, v, p)
+        return locations, masked_softmax(logits, mask).view(b, q, self.heads, v, p)
 
     def forward(self, query: torch.Tensor, value_maps: torch.Tensor) -> torch.Tensor:
         b, q, _ = query.shape
