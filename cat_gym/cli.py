@@ -70,7 +70,7 @@ TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train
             "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc"),
             "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc"),
             "tcp": ("baselines.tcp.train", "TcpTrainConfig", "train_tcp")}
-"""The implemented kinds: module, config dataclass, train function."""
+"""Each kind's module, config dataclass and train function."""
 
 
 def _trainer(kind: str):
@@ -82,8 +82,6 @@ def _trainer(kind: str):
 
 
 def _train(args: argparse.Namespace) -> int:
-    if args.kind not in TRAINERS:
-        raise ValueError(f"cat-gym train {args.kind} is not implemented yet; implemented: {', '.join(TRAINERS)}")
     from cat_gym.training.config import config_from_args
 
     config_cls, train = _trainer(args.kind)
@@ -175,10 +173,6 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a model (resumable: rerun the same command)")
     train_kinds = tr.add_subparsers(dest="kind", required=True, metavar="KIND")
     for kind in TRAIN_KINDS:
-        if kind not in TRAINERS:
-            missing = train_kinds.add_parser(kind, help="not implemented yet")
-            missing.set_defaults(func=_train)
-            continue
         from cat_gym.training.config import add_config_flags
 
         config_cls, _ = _trainer(kind)

@@ -17,6 +17,8 @@ from policies.student.model import PooledProjection
 SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+ONE_ROUTE = {"forward_batch": 1}
+"""One route is driven: forward passes of one sample rather than the lockstep batch of 16 (a 16th of the work)."""
 
 
 def test_bc_is_the_camera_model_on_the_experts_labels_without_a_teacher():
@@ -60,6 +62,7 @@ def test_a_bc_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_
     assert ckpt["command"].startswith("cat-gym train bc")
     model, _ = load_bc(f"{cfg.out}/best.pt")
     assert model.cfg.alignment is False and BcAgent(checkpoint=f"{cfg.out}/best.pt").name == "bc"
-    results = evaluate(EvalConfig(agent="bc", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
+    results = evaluate(EvalConfig(agent="bc", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev"),
+                                  agent_kwargs=ONE_ROUTE),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"

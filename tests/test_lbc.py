@@ -19,6 +19,8 @@ from policies.teacher_agent import SHIPPED_TEACHERS
 SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+ONE_ROUTE = {"forward_batch": 1}
+"""One route is driven: forward passes of one sample rather than the lockstep batch of 16 (a 16th of the work)."""
 
 
 def test_the_lbc_row_distils_only_the_basic_teachers_outputs():
@@ -85,6 +87,7 @@ def test_a_training_run_writes_an_lbc_checkpoint_that_drives_a_quick_route(train
     with pytest.raises(ValueError):
         load_checkpoint(f"{cfg.out}/best.pt", kind="student")  # an lbc run is not a CaT checkpoint
     assert LbcAgent(checkpoint=f"{cfg.out}/best.pt").name == "lbc"
-    results = evaluate(EvalConfig(agent="lbc", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
+    results = evaluate(EvalConfig(agent="lbc", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev"),
+                                  agent_kwargs=ONE_ROUTE),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"

@@ -28,6 +28,8 @@ SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+ONE_ROUTE = {"forward_batch": 1}
+"""One route is driven: forward passes of one sample rather than the lockstep batch of 16 (a 16th of the work)."""
 
 
 def _cpu_config(**overrides) -> StudentConfig:
@@ -336,7 +338,8 @@ def test_the_cat_agent_drives_a_quick_route_end_to_end(trained, tmp_path):
     checkpoint = f"{cfg.out}/best.pt"
     agent = StudentAgent(checkpoint=checkpoint)
     assert agent.observation == "student" and agent.env_settings == {"camera_size": (160, 90)}
-    results = evaluate(EvalConfig(agent="cat", checkpoint=checkpoint, suite="quick", routes=[0], out=str(tmp_path / "ev")), progress=False)
+    results = evaluate(EvalConfig(agent="cat", checkpoint=checkpoint, suite="quick", routes=[0], out=str(tmp_path / "ev"),
+                                  agent_kwargs=ONE_ROUTE), progress=False)
     record = results["routes"][0]
     assert record["status"] in ROUTE_STATUSES and record["status"] != "failed", record.get("error")
     assert results["provenance"]["checkpoint_sha256"]

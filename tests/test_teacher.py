@@ -563,9 +563,9 @@ def test_without_the_shipped_checkpoint_the_error_says_how_to_make_it(tmp_path, 
     assert "cat-gym train teacher" in capsys.readouterr().err
 
 
-def test_train_names_the_kinds_not_implemented_yet(capsys):
-    assert main(["train", "tcp"]) == 2
-    assert "not implemented yet" in capsys.readouterr().err
+def test_train_and_open_loop_name_what_they_lack(capsys, tmp_path):
+    assert main(["train", "tcp", "--data", str(tmp_path / "nowhere")]) == 2
+    assert "no scene log" in capsys.readouterr().err
     assert main(["evaluate", "--agent", "teacher", "--open-loop"]) == 2
     assert "--data" in capsys.readouterr().err
 
