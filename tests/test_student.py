@@ -373,3 +373,13 @@ def test_the_feature_map_figure_draws_the_teacher_beside_each_student(trained, t
     caption = figure_feature_maps(tmp_path / "maps.png", {"small student": f"{cfg.out}/best.pt"})
     assert "small student" in caption and (tmp_path / "maps.png").stat().st_size > 1000
     assert figure_feature_maps(tmp_path / "none.png", {}) is None and not (tmp_path / "none.png").exists()
+
+
+def test_the_shipped_cat_checkpoint_drives_a_quick_route_to_its_end(tmp_path):
+    """policies/checkpoints/cat_cpu.pt (results/student/README.md) on quick route 3, repetition 0 (it scored DS 95.5,
+    RC 100 there; on the four quick routes it runs red lights and hits pedestrians and cars: DS 36.6)."""
+    agent = StudentAgent(forward_batch=1)
+    assert agent.checkpoint.endswith("cat_cpu.pt") and load_checkpoint(agent.checkpoint, "student")["command"].startswith("cat-gym train student")
+    results = evaluate(EvalConfig(agent="cat", suite="quick", routes=[3], out=str(tmp_path / "ev"), agent_kwargs=ONE_ROUTE), progress=False)
+    record = results["routes"][0]
+    assert record["status"] == "completed" and record["rc"] == 100.0 and record["ds"] >= 80.0, record
