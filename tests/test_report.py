@@ -31,7 +31,10 @@ def test_the_page_holds_every_table_figure_and_command(page):
         assert f"<h2 id='{table}'>" in text and f"cat-gym paper {table}" in text
     assert "Expert (privileged rules)" in text and "Missing rows" in text
     images = re.findall(r"<img src='([^']+)'", text)
-    assert set(images) == {"figures/bev_channels.png", "figures/ds_bars.png", "figures/rl_expert_curve.png", "figures/training_curves.png"}
+    # feature_maps.png: the teacher's first distilled map beside the shipped CaT student's (no ablation run exists here)
+    assert set(images) == {"figures/bev_channels.png", "figures/ds_bars.png", "figures/rl_expert_curve.png", "figures/training_curves.png",
+                           "figures/feature_maps.png"}
+    assert "policies/checkpoints/cat_cpu.pt" in text
     for src in images:
         assert (page.parent / src).stat().st_size > 5000
     assert "cat-gym evaluate --agent expert --suite longest6 --repetitions 3" in text
@@ -55,5 +58,5 @@ def test_the_page_renders_in_headless_chromium(page):
         pytest.skip("no Chromium on this machine (apt-get install chromium)")
     dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000", "--dump-dom",
                           page.as_uri()], capture_output=True, text=True, timeout=120).stdout
-    assert 'data-images="4"' in dom and 'data-images-loaded="true"' in dom
+    assert 'data-images="5"' in dom and 'data-images-loaded="true"' in dom
     assert dom.count("<table>") == 5 and "Expert (privileged rules)" in dom
