@@ -49,7 +49,8 @@ def model_config(cfg: BcTrainConfig):
     from policies.student.model import StudentConfig
     from policies.teacher import TeacherConfig
 
-    return StudentConfig.for_teacher(TeacherConfig.from_preset(cfg.preset, "full"), cfg.preset, alignment=cfg.alignment, **(cfg.model or {}))
+    teacher = TeacherConfig.from_preset(cfg.preset, "full")
+    return StudentConfig.for_teacher(teacher, cfg.preset, alignment=cfg.alignment, **(cfg.model or {}))
 
 
 class BcTask(TeacherTask):

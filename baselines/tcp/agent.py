@@ -80,7 +80,8 @@ class TcpAgent:
             raise ValueError(f"rgb_front of shape {tuple(np.shape(obs['rgb_front']))} given; this model reads (3, {height}, {width}) "
                              f"(env settings {self.env_settings})")
         speed = float(np.asarray(obs["speed"]).reshape(-1)[0])
-        out = self.model(torch.as_tensor(obs["rgb_front"])[None], torch.tensor([speed]), torch.as_tensor(obs["goal"], dtype=torch.float32)[None],
+        goal = torch.as_tensor(obs["goal"], dtype=torch.float32)[None]
+        out = self.model(torch.as_tensor(obs["rgb_front"])[None], torch.tensor([speed]), goal,
                          torch.tensor([int(obs["command"])]))
         control_action = action_mean(out["beta"][0, 0]).numpy()
         waypoints = out["waypoints"][0].numpy()

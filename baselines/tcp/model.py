@@ -115,7 +115,7 @@ class TcpConfig:
 
     def dataset_settings(self) -> dict[str, Any]:
         """``SceneLogDataset`` keyword arguments that render this model's camera images."""
-        return {"observation": "student", "preset": self.preset, "camera_size": tuple(self.camera_size), "camera_rig": dict(self.camera_rig)}
+        return {"observation": "student", "preset": self.preset, **self.env_settings()}
 
     def cameras(self):
         return make_rig(self.camera_size, self.camera_rig)
@@ -135,7 +135,8 @@ class Tcp(nn.Module):
         self.encoder = ResNet(3, cfg.encoder_width, cfg.encoder_depth, stem_pool=True, stem=cfg.encoder_stem, stages=cfg.encoder_stages)
         channels = self.encoder.widths[-1]
         hidden, meas = cfg.hidden_dim, cfg.measurement_dim
-        self.measurement = nn.Sequential(nn.Linear(1 + 2 + NUM_COMMANDS, meas), nn.ReLU(inplace=True), nn.Linear(meas, meas), nn.ReLU(inplace=True))
+        self.measurement = nn.Sequential(nn.Linear(1 + 2 + NUM_COMMANDS, meas), nn.ReLU(inplace=True),
+                                         nn.Linear(meas, meas), nn.ReLU(inplace=True))
         self.joint = nn.Sequential(nn.Linear(channels + meas, hidden), nn.ReLU(inplace=True))
         self.traj_gru = nn.GRUCell(4, hidden)
         self.traj_out = nn.Linear(hidden, 2)

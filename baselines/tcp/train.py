@@ -4,8 +4,9 @@ Data: the teacher's scene-log sampling (``SceneLogTrainConfig``) rendered as the
 of ``TcpConfig``'s wide rig, with ``pose_fraction`` 0 by default (a displaced pose would need
 the expert's actions from that pose, which the logs do not hold: its waypoints lead back,
 its actions would not) and ``speed_dropout`` 0 (the speed is the speed head's label); only
-expert drives (a log driven by another agent holds that agent's actions). Loss: ``baselines.tcp.losses.tcp_loss``. Validation: the loss terms,
-ADE / FDE of the 4 waypoints against the logged ones, and the L1 of the action now.
+expert drives (a log driven by another agent holds that agent's actions). Loss:
+``baselines.tcp.losses.tcp_loss``. Validation: the loss terms, ADE / FDE of the 4 waypoints
+against the logged ones, and the L1 of the action now.
 """
 
 from __future__ import annotations
