@@ -24,3 +24,20 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def few_steps(task, steps: int = 12, size: int = 12) -> tuple[dict, list[dict[str, float]]]:
+    """``steps`` Adam steps (lr 1e-3) of a new model of a training ``task`` on one batch of ``size`` samples spread over its
+    training set; returns (the batch, each step's loss terms). The caller seeds torch and closes the task."""
+    train_set, _, _ = task.datasets()
+    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // size)][:size])
+    model = task.build_model()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(steps):
+        loss = task.loss(model, batch, 0)
+        optimizer.zero_grad()
+        loss["total"].backward()
+        optimizer.step()
+        losses.append({k: float(v.detach()) for k, v in loss.items()})
+    return batch, losses

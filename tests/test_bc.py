@@ -13,6 +13,7 @@ from cat_gym.cli import build_parser
 from cat_gym.criteria.scoring import ROUTE_STATUSES
 from cat_gym.training.common import load_checkpoint
 from policies.student.model import PooledProjection
+from conftest import few_steps
 
 SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
@@ -37,18 +38,8 @@ def test_bc_is_the_camera_model_on_the_experts_labels_without_a_teacher():
 def test_a_few_steps_lower_the_bc_loss(quick_logs):
     torch.manual_seed(0)
     task = BcTask(BcTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL))
-    train_set, _, _ = task.datasets()
-    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
+    batch, losses = few_steps(task)
     assert "bev" not in batch and "rgb_front" in batch
-    model = task.build_model()
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(12):
-        loss = task.loss(model, batch, 0)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        losses.append({k: float(v.detach()) for k, v in loss.items()})
     assert losses[-1]["total"] < 0.7 * losses[0]["total"] and losses[-1]["first_pass"] < losses[0]["first_pass"]
     task.close()
 

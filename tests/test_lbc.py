@@ -15,6 +15,7 @@ from cat_gym.training.common import load_checkpoint
 from cat_gym.training.student import StudentTask
 from policies.losses import soft_bce
 from policies.teacher_agent import SHIPPED_TEACHERS
+from conftest import few_steps
 
 SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 
@@ -53,17 +54,7 @@ def test_cat_gym_train_lbc_has_the_students_flags_and_the_rows_defaults(capsys):
 def test_a_few_steps_lower_the_lbc_loss(quick_logs):
     torch.manual_seed(0)
     task = StudentTask(LbcTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL))
-    train_set, _, _ = task.datasets()
-    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
-    model = task.build_model()
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(12):
-        loss = task.loss(model, batch, 0)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        losses.append({k: float(v.detach()) for k, v in loss.items()})
+    batch, losses = few_steps(task)
     assert set(losses[0]) == {"total", "out", "brake"}
     assert losses[-1]["total"] < 0.7 * losses[0]["total"] and losses[-1]["out"] < losses[0]["out"]
     task.close()

@@ -22,6 +22,7 @@ from policies.student.geometry import bev_cell_centres
 from policies.student.model import SEG_CLASSES, AlignmentLayer, DeformableAttention, PooledProjection, Student, StudentConfig, deformable_sample
 from policies.teacher import Teacher, TeacherConfig
 from policies.teacher_agent import SHIPPED_CHECKPOINT as TEACHER_CHECKPOINT
+from conftest import few_steps
 
 SMALL = {"encoder_width": 8, "heads": 2, "points": 2}
 """A student quick to run in tests (the cpu preset's images and BEV maps)."""
@@ -302,17 +303,7 @@ def test_training_distils_the_teacher_and_writes_a_checkpoint_the_agent_loads(tr
 def test_a_few_steps_lower_the_students_loss(quick_logs):
     torch.manual_seed(0)
     task = StudentTask(StudentTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL, coaching="none"))
-    train_set, _, _ = task.datasets()
-    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
-    model = task.build_model()
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(12):
-        loss = task.loss(model, batch, 0)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        losses.append({k: float(v.detach()) for k, v in loss.items()})
+    batch, losses = few_steps(task)
     assert losses[-1]["total"] < 0.7 * losses[0]["total"], [x["total"] for x in losses]
     assert losses[-1]["out"] < losses[0]["out"] and losses[-1]["seg"] < losses[0]["seg"]
     task.close()

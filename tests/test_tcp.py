@@ -15,6 +15,7 @@ from baselines.tcp.train import TcpTask, TcpTrainConfig, train_tcp
 from cat_gym.benchmark.evaluate import EvalConfig, evaluate
 from cat_gym.criteria.scoring import ROUTE_STATUSES
 from cat_gym.training.common import load_checkpoint
+from conftest import few_steps
 
 SMALL = {"encoder_width": 8, "hidden_dim": 32, "measurement_dim": 16}
 
@@ -81,18 +82,8 @@ def test_the_loss_is_zero_for_a_perfect_prediction():
 def test_a_few_steps_lower_the_tcp_loss(quick_logs):
     torch.manual_seed(0)
     task = TcpTask(TcpTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL))
-    train_set, _, _ = task.datasets()
-    batch = torch.utils.data.default_collate([train_set[(0, i)] for i in range(0, len(train_set), len(train_set) // 12)][:12])
+    batch, losses = few_steps(task, steps=15)
     assert batch["future_actions"].shape == (12, 3, 2) and torch.isfinite(batch["future_actions"]).all()
-    model = task.build_model()
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for _ in range(15):
-        loss = task.loss(model, batch, 0)
-        optimizer.zero_grad()
-        loss["total"].backward()
-        optimizer.step()
-        losses.append({k: float(v.detach()) for k, v in loss.items()})
     assert losses[-1]["total"] < 0.7 * losses[0]["total"] and losses[-1]["waypoint"] < losses[0]["waypoint"]
     task.close()
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from policies.student.agent import StudentAgent
+from policies.student.agent import StudentAgent, load_student
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" / "checkpoints" / "bc_cpu.pt"
 """The behaviour-cloning baseline shipped with the project (``cat-gym train bc --preset cpu``, its ``best.pt``)."""
@@ -14,10 +14,7 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" 
 
 def load_bc(path: str | os.PathLike):
     """(model in eval mode, checkpoint dict) from a ``bc`` checkpoint, read with ``weights_only=True``."""
-    from cat_gym.training.common import load_model
-    from policies.student.model import Student, StudentConfig
-
-    return load_model(path, "bc", lambda config: Student(StudentConfig.from_dict(config)))
+    return load_student(path, "bc")
 
 
 class BcAgent(StudentAgent):

@@ -6,18 +6,15 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from policies.student.agent import StudentAgent
+from policies.student.agent import StudentAgent, load_student
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" / "checkpoints" / "lbc_cpu.pt"
 """The LBC-like student shipped with the project (``cat-gym train lbc --preset cpu``, its ``best.pt``)."""
 
 
 def load_lbc(path: str | os.PathLike):
-    """(model in eval mode, checkpoint dict) from an ``lbc`` checkpoint, read with ``weights_only=True``."""
-    from cat_gym.training.common import load_model
-    from policies.student.model import Student, StudentConfig
-
-    return load_model(path, "lbc", lambda config: Student(StudentConfig.from_dict(config)))
+    """(model in eval mode, checkpoint dict) from a ``lbc`` checkpoint, read with ``weights_only=True``."""
+    return load_student(path, "lbc")
 
 
 class LbcAgent(StudentAgent):

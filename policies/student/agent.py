@@ -19,13 +19,14 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "c
 """The CaT student shipped with the project (``cat-gym train student --preset cpu``, its ``best.pt``)."""
 
 
-def load_student(path: str | os.PathLike):
-    """(model in eval mode, checkpoint dict) from a student checkpoint, read with ``weights_only=True``;
-    ValueError for a file ``load_checkpoint`` refuses or weights that do not fit their model config."""
+def load_student(path: str | os.PathLike, kind: str = "student"):
+    """(model in eval mode, checkpoint dict) from a checkpoint of the student's model (``kind``: ``student``, or a
+    baseline trained on it: ``lbc``, ``bc``), read with ``weights_only=True``; ValueError for a file ``load_checkpoint``
+    refuses (another kind among them) or weights that do not fit their model config."""
     from cat_gym.training.common import load_model
     from policies.student.model import Student, StudentConfig
 
-    return load_model(path, "student", lambda config: Student(StudentConfig.from_dict(config)))
+    return load_model(path, kind, lambda config: Student(StudentConfig.from_dict(config)))
 
 
 class StudentAgent(TeacherAgent):
