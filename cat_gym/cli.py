@@ -9,6 +9,7 @@ import sys
 from cat_gym.benchmark.paper import add_parser as add_paper_parser
 from cat_gym.benchmark.report import add_parser as add_report_parser
 from cat_gym.benchmark.table import add_parser as add_table_parser
+from cat_gym.training.config import TRAINERS
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -62,23 +63,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_KINDS = ("teacher", "student", "rl", "tcp", "bc", "lbc")
-"""Models of ``cat-gym train`` (DESIGN section 9)."""
-TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher"),
-            "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student"),
-            "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl"),
-            "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc"),
-            "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc"),
-            "tcp": ("baselines.tcp.train", "TcpTrainConfig", "train_tcp")}
-"""Each kind's module, config dataclass and train function."""
+TRAIN_KINDS = tuple(TRAINERS)
+"""Models of ``cat-gym train`` (DESIGN section 9; ``cat_gym.training.config.TRAINERS``)."""
 
 
 def _trainer(kind: str):
-    import importlib
+    from cat_gym.training.config import trainer_parts
 
-    module, config, train = TRAINERS[kind]
-    module = importlib.import_module(module)
-    return getattr(module, config), getattr(module, train)
+    config_cls, train, _ = trainer_parts(kind)
+    return config_cls, train
 
 
 def _train(args: argparse.Namespace) -> int:

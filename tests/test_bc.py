@@ -57,3 +57,15 @@ def test_a_bc_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_
                                   agent_kwargs=ONE_ROUTE),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"
+
+
+def test_the_training_bench_measures_bc_beside_the_aligned_model(quick_logs):
+    from cat_gym.training.bench import TrainBenchConfig, run_train_bench
+
+    result = run_train_bench(TrainBenchConfig(kind="bc", data=str(quick_logs), batches=2, batch_size=8, threads=1, workers=0,
+                                              precision="fp32"), progress=False)
+    assert result["kind"] == "bc" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
+    assert "with the IPM alignment" in result["reference"]["model"]
+    # the alignment's deformable attention costs arithmetic the pooled model does not have
+    assert result["reference"]["gflop_per_sample"] > result["gflop_per_sample"] > 0
+    assert result["command"].startswith("cat-gym bench --train bc --preset cpu")

@@ -82,3 +82,12 @@ def test_a_training_run_writes_an_lbc_checkpoint_that_drives_a_quick_route(train
                                   agent_kwargs=ONE_ROUTE),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"
+
+
+def test_the_training_bench_measures_lbc_beside_the_basic_teacher(quick_logs):
+    from cat_gym.training.bench import TrainBenchConfig, run_train_bench
+
+    result = run_train_bench(TrainBenchConfig(kind="lbc", data=str(quick_logs), batches=2, batch_size=8, threads=1, workers=0,
+                                              precision="fp32"), progress=False)
+    assert result["kind"] == "lbc" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
+    assert result["reference"]["bev_channels"] == "basic" and result["gflop_per_sample"] > result["reference"]["gflop_per_sample"] > 0

@@ -341,7 +341,8 @@ def test_the_cat_agent_drives_a_quick_route_end_to_end(trained, tmp_path):
 def test_the_training_bench_measures_the_student_beside_its_teacher(quick_logs, tmp_path):
     from cat_gym.training.bench import TrainBenchConfig, run_train_bench
 
-    result = run_train_bench(TrainBenchConfig(kind="student", data=str(quick_logs), batches=2, batch_size=8, workers=0, precision="fp32"),
+    result = run_train_bench(TrainBenchConfig(kind="student", data=str(quick_logs), batches=2, batch_size=8, threads=1, workers=0,
+                                              precision="fp32"),
                              progress=False)
     assert result["kind"] == "student" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
     assert result["gflop_per_sample"] > result["reference"]["gflop_per_sample"] > 0

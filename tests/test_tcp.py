@@ -104,3 +104,12 @@ def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp
     results = evaluate(EvalConfig(agent="tcp", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"
+
+
+def test_the_training_bench_measures_tcp_without_a_reference(quick_logs):
+    from cat_gym.training.bench import TrainBenchConfig, run_train_bench
+
+    result = run_train_bench(TrainBenchConfig(kind="tcp", data=str(quick_logs), batches=2, batch_size=8, threads=1, workers=0,
+                                              precision="fp32"), progress=False)
+    assert result["kind"] == "tcp" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
+    assert result["gflop_per_sample"] > 0 and result["reference"] is None and "model_speedup" not in result

@@ -666,7 +666,8 @@ def test_the_training_bench_reports_the_contracts_figures(logs, tmp_path):
     from cat_gym.training.bench import TrainBenchConfig, run_train_bench
 
     out = tmp_path / "bench.json"
-    result = run_train_bench(TrainBenchConfig(data=str(logs), batches=2, batch_size=8, workers=0, precision="fp32", out=str(out)), progress=False)
+    result = run_train_bench(TrainBenchConfig(data=str(logs), batches=2, batch_size=8, threads=1, workers=0, precision="fp32", out=str(out)),
+                             progress=False)
     assert json.loads(out.read_text()) == result
     assert {"kind", "preset", "threads", "batch_size", "samples_per_s", "model_samples_per_s", "data_fraction", "gflop_per_sample",
             "command"} <= set(result)

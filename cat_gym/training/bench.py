@@ -14,8 +14,12 @@ Measured in one run, with the trainer's own task (data pipeline, model, loss, op
 * ``reference``: the same model-only figure and GFLOP of a reference model in the
   same run, so a speed-up is read on one machine: for the teacher, the ``cpu`` teacher
   of before the trainer (a 7x7 stem, ResNet-18 stages and wider GRU heads); for the
-  student, the teacher it distils, trained by behaviour cloning on the same batches
-  (the student's step runs that teacher's forward pass besides its own).
+  student and the LBC-like baseline, the teacher they distil, trained by behaviour
+  cloning on the same batches (their step runs that teacher's forward pass besides their
+  own); for behaviour cloning, the same camera model with the other choice of IPM
+  alignment; for TCP-like none (null: no other model reads its one front camera).
+
+Every kind of ``cat_gym.training.config.TRAINERS`` is measured: its config class and task.
 
 Without ``data`` it drives the expert over a few ``train`` routes into
 ``runs/bench_data/`` first (kept for the next run).
@@ -120,20 +124,41 @@ def _run_rl_bench(cfg: TrainBenchConfig, progress: bool) -> dict[str, Any]:
     return result
 
 
+def _reference(kind: str, task, train_cfg, data: str, overrides: dict[str, Any], trainer):
+    """(description, model, trainer) of ``kind``'s reference model on the same batches, or None where there is none."""
+    from dataclasses import replace
+
+    from cat_gym.training.student import StudentTask
+    from cat_gym.training.teacher import TeacherTask, TeacherTrainConfig
+    from cat_gym.training.trainer import Trainer
+    from policies.teacher import Teacher, TeacherConfig
+
+    if kind == "teacher":
+        reference_cfg = TeacherConfig.from_preset(train_cfg.preset, train_cfg.bev_channels, **REFERENCE_TEACHER)
+        return {"model": REFERENCE_TEACHER}, Teacher(reference_cfg), trainer
+    if isinstance(task, StudentTask):  # student, lbc: the teacher it distils, whose forward pass its step runs too
+        channels = task.teacher_cfg.bev_channels
+        teacher_cfg = TeacherTrainConfig(data=data, out="runs/bench_train", preset=train_cfg.preset, bev_channels=channels, **overrides)
+        return ({"model": "the distilled teacher, behaviour cloning", "bev_channels": channels}, Teacher(task.teacher_cfg),
+                Trainer(TeacherTask(teacher_cfg.resolved()), progress=False))
+    if kind == "bc":  # the same camera model with the other choice of alignment: what the IPM alignment costs
+        reference_task = type(task)(replace(train_cfg, alignment=not train_cfg.alignment))
+        described = f"the same camera model {'without' if train_cfg.alignment else 'with'} the IPM alignment, behaviour cloning"
+        return {"model": described}, reference_task.build_model(), Trainer(reference_task, progress=False)
+    return None  # tcp: no other model reads its one front camera
+
+
 def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, Any]:
     """Measure (see the module docstring); writes ``cfg.out`` as JSON when given."""
     if cfg.kind == "rl":
         return _run_rl_bench(cfg, progress)
-    if cfg.kind not in ("teacher", "student"):
-        raise ValueError(f"cat-gym bench --train {cfg.kind} is not implemented yet; implemented: teacher, student, rl")
     from cat_gym.training.common import EpochSampler, set_threads
-    from cat_gym.training.student import StudentTask, StudentTrainConfig
-    from cat_gym.training.teacher import TeacherTask, TeacherTrainConfig
+    from cat_gym.training.config import trainer_parts
     from cat_gym.training.trainer import Trainer, batch_sampler_loader
 
+    config_cls, _, task_cls = trainer_parts(cfg.kind)
     data = cfg.data or _bench_logs(progress)
     overrides = {k: getattr(cfg, k) for k in ("batch_size", "threads", "workers", "precision") if getattr(cfg, k) is not None}
-    config_cls, task_cls = (TeacherTrainConfig, TeacherTask) if cfg.kind == "teacher" else (StudentTrainConfig, StudentTask)
     train_cfg = config_cls(data=data, out="runs/bench_train", preset=cfg.preset, val_fraction=0.1, **overrides).resolved()
     task = task_cls(train_cfg)
     set_threads(train_cfg.threads)
@@ -171,33 +196,26 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     result["gflop_per_sample"] = round(forward_gflop(model, kept[0], task.forward), 4)
     result["parameters"] = sum(p.numel() for p in model.parameters())
     # the reference model, same batches, same threads and precision
-    from policies.teacher import Teacher, TeacherConfig
-
-    if cfg.kind == "teacher":
-        reference_cfg = TeacherConfig.from_preset(cfg.preset, train_cfg.bev_channels, **REFERENCE_TEACHER)
-        reference_trainer, described = trainer, {"model": REFERENCE_TEACHER}
-    else:
-        reference_cfg = task.teacher_cfg
-        teacher_cfg = TeacherTrainConfig(data=data, out="runs/bench_train", preset=cfg.preset, bev_channels=reference_cfg.bev_channels,
-                                         **overrides).resolved()
-        reference_trainer = Trainer(TeacherTask(teacher_cfg), progress=False)
-        described = {"model": "the distilled teacher, behaviour cloning", "bev_channels": reference_cfg.bev_channels}
     torch.manual_seed(0)
-    reference = Teacher(reference_cfg)
-    reference_optimizer = torch.optim.Adam(reference.parameters(), lr=train_cfg.lr)
-    result["reference"] = {**described,
-                           "model_samples_per_s": round(model_throughput(reference_trainer, reference, kept, reference_optimizer), 1),
-                           "gflop_per_sample": round(forward_gflop(reference, kept[0], reference_trainer.task.forward), 4),
-                           "parameters": sum(p.numel() for p in reference.parameters())}
-    result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)
+    reference = _reference(cfg.kind, task, train_cfg, data, overrides, trainer)
+    result["reference"] = None
+    if reference is not None:
+        described, reference_model, reference_trainer = reference
+        reference_optimizer = torch.optim.Adam(reference_model.parameters(), lr=train_cfg.lr)
+        result["reference"] = {**described,
+                               "model_samples_per_s": round(model_throughput(reference_trainer, reference_model, kept, reference_optimizer), 1),
+                               "gflop_per_sample": round(forward_gflop(reference_model, kept[0], reference_trainer.task.forward), 4),
+                               "parameters": sum(p.numel() for p in reference_model.parameters())}
+        result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)
     result["command"] = bench_command(cfg)
     task.close()
     if progress:
         print(f"cat-gym bench --train {cfg.kind} ({cfg.preset}, {threads} thread(s), {train_cfg.workers} worker(s), batch "
               f"{train_cfg.batch_size}, {train_cfg.precision}): {result['samples_per_s']:.0f} samples/s end to end "
               f"(data {100 * result['data_fraction']:.0f} % of the time), model alone {result['model_samples_per_s']:.0f} samples/s, "
-              f"{result['gflop_per_sample']:.3f} GFLOP/sample forward; reference model {result['reference']['model_samples_per_s']:.0f} "
-              f"samples/s, {result['reference']['gflop_per_sample']:.3f} GFLOP/sample")
+              f"{result['gflop_per_sample']:.3f} GFLOP/sample forward" + ("" if result["reference"] is None else
+              f"; reference model {result['reference']['model_samples_per_s']:.0f} samples/s, "
+              f"{result['reference']['gflop_per_sample']:.3f} GFLOP/sample"))
     if cfg.out:
         Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(cfg.out, result)

@@ -129,6 +129,31 @@ def train_command_line(kind: str, cfg: Any, always: Iterable[str] = ("data", "pr
     return command_line(f"cat-gym train {kind}", dataclasses.replace(cfg, fresh=False), reference, always=always)
 
 
+TRAINERS = {"teacher": ("cat_gym.training.teacher", "TeacherTrainConfig", "train_teacher", "cat_gym.training.teacher:TeacherTask"),
+            "student": ("cat_gym.training.student", "StudentTrainConfig", "train_student", "cat_gym.training.student:StudentTask"),
+            "rl": ("baselines.rl_expert.train", "RLTrainConfig", "train_rl", None),
+            "tcp": ("baselines.tcp.train", "TcpTrainConfig", "train_tcp", "baselines.tcp.train:TcpTask"),
+            "bc": ("baselines.bc.train", "BcTrainConfig", "train_bc", "baselines.bc.train:BcTask"),
+            "lbc": ("baselines.lbc.train", "LbcTrainConfig", "train_lbc", "cat_gym.training.student:StudentTask")}
+"""Each ``cat-gym train`` kind (DESIGN section 9): its module, config dataclass and train function, and the
+``module:class`` of its task on ``Trainer`` (None: the RL expert, trained by SB3's PPO)."""
+
+
+def trainer_parts(kind: str) -> tuple[type, Any, type | None]:
+    """(config dataclass, train function, task class or None) of a ``cat-gym train`` kind; ValueError for another."""
+    import importlib
+
+    if kind not in TRAINERS:
+        raise ValueError(f"unknown training kind {kind!r}; kinds: {', '.join(TRAINERS)}")
+    module, config, train, task = TRAINERS[kind]
+    module = importlib.import_module(module)
+    task_cls = None
+    if task is not None:
+        task_module, task_name = task.split(":")
+        task_cls = getattr(importlib.import_module(task_module), task_name)
+    return getattr(module, config), getattr(module, train), task_cls
+
+
 PRECISIONS = ("fp32", "bf16")
 
 
