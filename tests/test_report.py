@@ -50,6 +50,9 @@ def test_an_agent_is_filmed_and_one_without_its_checkpoint_is_left_out(tmp_path,
 
     monkeypatch.setattr(rl_agent, "SHIPPED_CHECKPOINT", tmp_path / "none.zip")
     assert film_agent("rl_expert", tmp_path / "rl.mp4", ticks=30) is None and not (tmp_path / "rl.mp4").exists()
+    # a camera agent, filmed with its cameras above the BEV: the shipped CaT student
+    caption = film_agent("cat", tmp_path / "cat.mp4", ticks=10)
+    assert caption.startswith("cat on quick/0001") and (tmp_path / "cat.mp4").stat().st_size > 10000
 
 
 def test_the_page_renders_in_headless_chromium(page):

@@ -185,8 +185,9 @@ def figure_feature_maps(path: Path, students: dict[str, Path], route: int = 1) -
             + ", ".join(f"{label} ({shown(ckpt)})" for label, ckpt in students.items()) + f", 8 s into {spec.name} (the paper's Fig. 4).")
 
 
-FILMED_AGENTS = ("expert", "teacher", "rl_expert")
-"""Agents the page films on one route, each with its shipped checkpoint (skipped when it has none)."""
+FILMED_AGENTS = ("expert", "teacher", "rl_expert", "cat", "tcp", "bc", "lbc")
+"""Agents the page films on one route, each with its shipped checkpoint (skipped when it has none); a camera agent's
+film has its cameras above the colour BEV."""
 FILM_ROUTE, FILM_TICKS = 1, 600
 
 
