@@ -50,7 +50,7 @@ Waypoints are ego-frame metres (x forward, y left), 10 points 0.25 s apart
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
@@ -58,6 +58,7 @@ from torch import nn
 
 from cat_gym.presets import PRESETS
 from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+from policies.config_checks import check_known_fields, check_positive_ints
 from policies.resnet import RESNET_BLOCKS, STEMS, ResNet
 
 NUM_COMMANDS = 6
@@ -123,10 +124,7 @@ class TeacherConfig:
             raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(PRESETS)}")
         if self.bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels={self.bev_channels!r} is invalid: expected one of {tuple(BEV_CHANNEL_PRESETS)}")
-        for name in ("bev_size", "base_width", "hidden_dim", "speed_dim", "goal_dim", "command_dim", "cast_hidden", "refine_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} is invalid: expected a positive integer")
+        check_positive_ints(self, ("bev_size", "base_width", "hidden_dim", "speed_dim", "goal_dim", "command_dim", "cast_hidden", "refine_iterations"))
         if self.bev_size < 32:
             raise ValueError(f"bev_size={self.bev_size!r} is invalid: expected at least 32 px")
         if not isinstance(self.pixels_per_meter, (int, float)) or isinstance(self.pixels_per_meter, bool) or not self.pixels_per_meter > 0:
@@ -145,10 +143,7 @@ class TeacherConfig:
         ``TEACHER_PRESETS``), with ``overrides`` of any field; ValueError names unknown fields."""
         if preset not in TEACHER_PRESETS:
             raise ValueError(f"preset={preset!r} is invalid: expected one of {tuple(TEACHER_PRESETS)}")
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - valid)
-        if unknown:
-            raise ValueError(f"unknown teacher setting(s) {', '.join(unknown)}; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, overrides, "teacher")
         values = {"preset": preset, "bev_channels": bev_channels, "bev_size": PRESETS[preset]["bev_size"],
                   "pixels_per_meter": float(PRESETS[preset]["pixels_per_meter"]), **TEACHER_PRESETS[preset]}
         values.update(overrides)
@@ -158,10 +153,7 @@ class TeacherConfig:
     def from_dict(cls, values: dict[str, Any]) -> TeacherConfig:
         """Inverse of ``as_dict`` (a checkpoint's ``model_config``, with the settings it
         predates from ``LEGACY_MODEL_SETTINGS``); ValueError names unknown keys."""
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - valid)
-        if unknown:
-            raise ValueError(f"unknown teacher setting(s) {', '.join(unknown)} in the checkpoint; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, values, "teacher", " in the checkpoint")
         return cls(**{**LEGACY_MODEL_SETTINGS, **values})
 
     def as_dict(self) -> dict[str, Any]:

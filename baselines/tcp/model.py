@@ -22,7 +22,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
 import torch
@@ -31,6 +31,7 @@ from torch import nn
 
 from cat_gym.presets import PRESETS
 from cat_gym.sensors.camera import check_rig, make_rig
+from policies.config_checks import check_crop_top, check_known_fields, check_positive_ints
 from policies.resnet import RESNET_BLOCKS, STEMS, ResNet
 from policies.teacher import NUM_COMMANDS
 
@@ -73,15 +74,11 @@ class TcpConfig:
         object.__setattr__(self, "camera_size", tuple(int(v) for v in self.camera_size))
         object.__setattr__(self, "camera_rig", dict(WIDE_RIG) if self.camera_rig is None else dict(self.camera_rig))
         check_rig(self.camera_rig)
-        for name in ("encoder_width", "hidden_dim", "measurement_dim", "steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} is invalid: expected a positive integer")
+        check_positive_ints(self, ("encoder_width", "hidden_dim", "measurement_dim", "steps"))
         if self.steps > 4:
             raise ValueError(f"steps={self.steps} is invalid: the logs give the action now and 3 future ones (at most 4)")
         height = self.camera_size[1]
-        if isinstance(self.crop_top, bool) or not isinstance(self.crop_top, int) or not 0 <= self.crop_top < height:
-            raise ValueError(f"crop_top={self.crop_top!r} is invalid: expected an integer in [0, {height})")
+        check_crop_top(self.crop_top, height)
         if self.encoder_depth not in RESNET_BLOCKS or self.encoder_stem not in STEMS or self.encoder_stages not in (1, 2, 3, 4):
             raise ValueError(f"encoder {self.encoder_depth!r}/{self.encoder_stem!r}/{self.encoder_stages!r} is invalid: depth one of "
                              f"{tuple(RESNET_BLOCKS)}, stem one of {STEMS}, stages 1-4")
@@ -90,18 +87,12 @@ class TcpConfig:
     def from_preset(cls, preset: str = "cpu", **overrides: Any) -> TcpConfig:
         if preset not in TCP_PRESETS:
             raise ValueError(f"preset={preset!r} is invalid: expected one of {tuple(TCP_PRESETS)}")
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - valid)
-        if unknown:
-            raise ValueError(f"unknown tcp setting(s) {', '.join(unknown)}; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, overrides, "tcp")
         return cls(**{"preset": preset, "camera_size": tuple(PRESETS[preset]["camera_size"]), **TCP_PRESETS[preset], **overrides})
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TcpConfig:
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - valid)
-        if unknown:
-            raise ValueError(f"unknown tcp setting(s) {', '.join(unknown)} in the checkpoint; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, values, "tcp", " in the checkpoint")
         return cls(**values)
 
     def as_dict(self) -> dict[str, Any]:

@@ -39,7 +39,7 @@ sizes (``STUDENT_PRESETS``):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -49,6 +49,7 @@ from torch import nn
 
 from cat_gym.presets import PRESETS
 from cat_gym.sensors.camera import check_rig, make_rig
+from policies.config_checks import check_crop_top, check_known_fields, check_positive_ints
 from policies.resnet import RESNET_BLOCKS, STEMS, BasicBlock, ResNet
 from policies.student.geometry import reference_points
 from policies.teacher import PlannerParts, Teacher, TeacherConfig
@@ -111,14 +112,10 @@ class StudentConfig:
         object.__setattr__(self, "feature_shapes", tuple(tuple(int(v) for v in s) for s in self.feature_shapes))
         object.__setattr__(self, "adapter_layers", tuple(int(v) for v in self.adapter_layers))
         check_rig(self.camera_rig)
-        for name in ("encoder_width", "heads", "points", "ffn_mult", "seg_grid", "adapter_upsample", "hidden_dim", "speed_dim", "goal_dim",
-                     "command_dim", "cast_hidden", "refine_iterations", "bev_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} is invalid: expected a positive integer")
+        check_positive_ints(self, ("encoder_width", "heads", "points", "ffn_mult", "seg_grid", "adapter_upsample", "hidden_dim", "speed_dim", "goal_dim",
+                     "command_dim", "cast_hidden", "refine_iterations", "bev_size"))
         width, height = self.camera_size
-        if isinstance(self.crop_top, bool) or not isinstance(self.crop_top, int) or not 0 <= self.crop_top < height:
-            raise ValueError(f"crop_top={self.crop_top!r} is invalid: expected an integer in [0, {height})")
+        check_crop_top(self.crop_top, height)
         if (height - self.crop_top) % 16 or width % 16:
             raise ValueError(f"the cropped image ({width} x {height - self.crop_top}) must be a multiple of 16 px both ways "
                              "(the encoder's stride-16 map tiles it exactly)")
@@ -142,10 +139,7 @@ class StudentConfig:
         preset = preset or teacher.preset
         if preset not in STUDENT_PRESETS:
             raise ValueError(f"preset={preset!r} is invalid: expected one of {tuple(STUDENT_PRESETS)}")
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(overrides) - valid)
-        if unknown:
-            raise ValueError(f"unknown student setting(s) {', '.join(unknown)}; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, overrides, "student")
         planner = {name: getattr(teacher, name) for name in ("hidden_dim", "speed_dim", "goal_dim", "command_dim", "cast_hidden",
                                                             "refine_iterations", "brake_head")}
         values = {"preset": preset, "camera_size": tuple(PRESETS[preset]["camera_size"]), "bev_size": teacher.bev_size,
@@ -156,10 +150,7 @@ class StudentConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> StudentConfig:
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - valid)
-        if unknown:
-            raise ValueError(f"unknown student setting(s) {', '.join(unknown)} in the checkpoint; valid: {', '.join(sorted(valid))}")
+        check_known_fields(cls, values, "student", " in the checkpoint")
         return cls(**values)
 
     def as_dict(self) -> dict[str, Any]:
