@@ -197,13 +197,26 @@ class TeacherAgent:
         """Fresh per-drive state of a ``spawn``ed twin (subclasses add theirs)."""
 
     @torch.no_grad()
-    def predict_waypoints(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """(B, 10, 2) ego-frame waypoints of each sample's command from a batch of the model's ``input_keys``, ``speed``,
-        ``goal`` and ``command``."""
+    def predict(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
+        """``waypoints`` (B, 10, 2) in the ego frame of each sample's command and ``brake_prob`` (B,) of the brake
+        classifier (None without one) from a batch of the model's ``input_keys``, ``speed``, ``goal`` and ``command``."""
         from policies.teacher import select_command
 
         out = self.model(*(torch.as_tensor(batch[key]) for key in self.input_keys), torch.as_tensor(batch["speed"]), torch.as_tensor(batch["goal"]))
-        return select_command(out["waypoints"], torch.as_tensor(batch["command"]))
+        brake = torch.sigmoid(out["brake_logit"].float()).reshape(-1) if "brake_logit" in out else None
+        return {"waypoints": select_command(out["waypoints"], torch.as_tensor(batch["command"])), "brake_prob": brake}
+
+    def predict_waypoints(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """(B, 10, 2) ego-frame waypoints of each sample's command (``predict``'s)."""
+        return self.predict(batch)["waypoints"]
+
+    def would_brake(self, waypoints: np.ndarray, brake_prob: float | None) -> bool:
+        """Whether this agent's controller brakes for a plan and brake probability (outside a creep): the brake
+        classifier above ``brake_threshold``, or a plan slower than the controller's brake step."""
+        from policies.controller import WAYPOINT_SPACING_S, plan_speed_mps
+
+        wish = brake_prob is not None and self.brake_threshold is not None and brake_prob > self.brake_threshold
+        return bool(wish or plan_speed_mps(waypoints) < self.controller.brake_step_m / WAYPOINT_SPACING_S)
 
     def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
         return type(self).act_batch([self], [obs])[0]

@@ -15,6 +15,7 @@ from cat_gym.benchmark.open_loop import (
     displacement_errors,
     evaluate_open_loop,
     lateral_gain,
+    stop_summary,
     trajectory_boxes,
     trajectory_collides,
     turn_summary,
@@ -642,6 +643,36 @@ class ShiftedOracle(OracleAgent):
     shift_m = 1.5
 
 
+class OracleStopper(OracleAgent):
+    """The logged future, and a brake wish exactly where the expert's target speed is 0."""
+
+    name = "stopper"
+
+    def predict(self, batch):
+        return {"waypoints": batch["waypoints"], "brake_prob": brake_labels(batch["target_speed"])}
+
+    def would_brake(self, waypoints, brake_prob):
+        return brake_prob > 0.5
+
+
+def test_stop_summary_counts_the_stops_the_agent_shares_and_adds():
+    agent = np.array([1, 0, 0, 1, 1, 0], bool)
+    expert = np.array([1, 1, 0, 0, 1, 1], bool)
+    speed = np.array([5.0, 5.0, 5.0, 5.0, 0.0, 0.2])
+    out = stop_summary(agent, expert, speed)
+    assert out["moving"] == {"samples": 4, "expert_stops": 0.5, "brakes_when_expert_stops": 0.5, "brakes_when_expert_goes": 0.5}
+    assert out["standing"] == {"samples": 2, "expert_stops": 1.0, "brakes_when_expert_stops": 0.5, "brakes_when_expert_goes": None}
+
+
+def test_the_teacher_agent_brakes_for_its_classifier_or_a_plan_below_the_brake_step():
+    agent = TeacherAgent()
+    straight = np.stack([np.arange(1, 11) * 1.0, np.zeros(10)], 1)  # 1 m per 0.25 s
+    assert agent.would_brake(np.zeros((10, 2)), None) and agent.would_brake(straight * 0.1, 0.0)  # 0.1 m steps: below 0.2 m
+    assert agent.would_brake(straight, 0.9) and not agent.would_brake(straight, 0.1) and not agent.would_brake(straight, None)
+    out = agent.predict(_batch(agent.config, 3))
+    assert out["waypoints"].shape == (3, 10, 2) and out["brake_prob"].shape == (3,) and bool(((out["brake_prob"] >= 0) & (out["brake_prob"] <= 1)).all())
+
+
 def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path):
     results = evaluate_open_loop(OpenLoopConfig(agent="test_teacher:OracleAgent", data=str(logs), out=str(tmp_path / "ol"), stride=10, workers=0),
                                  progress=False)
@@ -660,6 +691,13 @@ def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path)
                                                 workers=0), progress=False)["summary"]
     assert shifted["ade_m"] == pytest.approx(1.5, abs=1e-5) and shifted["fde_m"] == pytest.approx(1.5, abs=1e-5)
     assert shifted["expert_collision_rate"] == summary["expert_collision_rate"]
+    assert results["stops"] is None  # no predict / would_brake
+    stops = evaluate_open_loop(OpenLoopConfig(agent="test_teacher:OracleStopper", data=str(logs), out=str(tmp_path / "stopper"), stride=10,
+                                              workers=0), progress=False)["stops"]
+    assert stops["standing"]["samples"] + stops["moving"]["samples"] == results["num_samples"]
+    for part in ("moving", "standing"):
+        assert stops[part]["brakes_when_expert_stops"] in (1.0, None) and stops[part]["brakes_when_expert_goes"] in (0.0, None)
+    assert stops["standing"]["expert_stops"] > 0.5  # the expert's standing ticks are mostly stops (lights, queues)
 
 
 def test_the_training_bench_reports_the_contracts_figures(logs, tmp_path):

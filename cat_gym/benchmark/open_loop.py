@@ -21,13 +21,16 @@ Means are over samples (every ``stride``-th usable tick of every log, usable = i
 
     {"agent", "mode": "open_loop", "data", "checkpoint", "stride", "num_logs", "num_samples",
      "summary": {"samples", "ade_m", "fde_m", "collision_rate", "expert_collision_rate"},
-     "per_command": {command name: the same keys}, "turns": turn_summary(...),
+     "per_command": {command name: the same keys}, "turns": turn_summary(...), "stops": stop_summary(...),
      "logs": [{"file", the same keys}], "command"}
 
 with rates in [0, 1]; ``cat-gym table`` reads it (columns ADE, FDE, Collision).
 ``turns`` says whether the plans bend as much as the expert's paths where those bend
 (``turn_summary``: the slope of the predicted last waypoint's sideways offset on the
 logged one over the samples turning more than 3 m, 1 when they bend alike).
+``stops`` says whether the agent would stop where the expert stops (``stop_summary``), for an
+agent with ``predict(batch)`` and ``would_brake(waypoints, brake_prob)`` (a learned waypoint agent:
+its brake classifier and its controller's brake step), None for another.
 An agent is evaluated open loop when it has ``predict_waypoints(batch) -> (B, 10, 2)``
 and ``dataset_settings()`` (the ``SceneLogDataset`` arguments of its observation).
 """
@@ -55,6 +58,7 @@ from cat_gym.data.scene_log import WAYPOINT_SPACING_TICKS, SceneLog
 from cat_gym.world.geometry import box_corners, boxes_overlap, ego_to_world
 from cat_gym.world.routes import COMMAND_NAMES
 from cat_gym.world.state import PEDESTRIAN_RADIUS_M, Snapshot
+from policies.losses import brake_labels
 
 RESULTS = "results.json"
 HEADING_MIN_STEP_M = 0.05
@@ -80,6 +84,29 @@ def turn_summary(pred_y: np.ndarray, target_y: np.ndarray, min_lateral_m: float 
     for name, mask in (("all", np.abs(target_y) > min_lateral_m), ("left", target_y > min_lateral_m), ("right", target_y < -min_lateral_m)):
         gain = lateral_gain(pred_y[mask], target_y[mask])
         out[name] = {"samples": int(mask.sum()), "lateral_gain": None if math.isnan(gain) else gain}
+    return out
+
+
+STANDING_MPS = 0.5
+"""A sample stands below this logged speed (``stops`` of the results), else it moves."""
+
+
+def stop_summary(agent_brakes: np.ndarray, expert_stops: np.ndarray, speed_mps: np.ndarray) -> dict[str, Any]:
+    """Whether the agent would stop where the expert stops, over the samples that move and those that stand
+    (``STANDING_MPS``): their count, the share where the expert stops (its target speed is 0), the share of those where
+    the agent brakes too (``brakes_when_expert_stops``: a stop it would miss otherwise) and the share of the others where
+    the agent brakes (``brakes_when_expert_goes``); None where a share has no sample."""
+    agent_brakes, expert_stops = np.asarray(agent_brakes, bool), np.asarray(expert_stops, bool)
+    speed_mps = np.asarray(speed_mps, np.float64)
+
+    def share(values: np.ndarray) -> float | None:
+        return float(values.mean()) if values.size else None
+
+    out: dict[str, Any] = {"standing_below_mps": STANDING_MPS}
+    for name, mask in (("moving", speed_mps >= STANDING_MPS), ("standing", speed_mps < STANDING_MPS)):
+        stops, goes = mask & expert_stops, mask & ~expert_stops
+        out[name] = {"samples": int(mask.sum()), "expert_stops": share(expert_stops[mask]), "brakes_when_expert_stops": share(agent_brakes[stops]),
+                     "brakes_when_expert_goes": share(agent_brakes[goes])}
     return out
 
 
@@ -237,8 +264,17 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
     last_y: list[tuple[np.ndarray, np.ndarray]] = []
     t0 = time.perf_counter()
     bar = tqdm(total=len(indices), desc=f"{agent.name} open loop", unit="sample", disable=not progress)
+    judges_stops = callable(getattr(agent, "predict", None)) and callable(getattr(agent, "would_brake", None))
+    stops: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for batch in loader:
-        pred = torch.as_tensor(agent.predict_waypoints(batch)).float()
+        if judges_stops and "target_speed" in batch:
+            predicted = agent.predict(batch)
+            pred = torch.as_tensor(predicted["waypoints"]).float()
+            brake = predicted["brake_prob"]
+            brakes = [agent.would_brake(w, None if brake is None else float(brake[i])) for i, w in enumerate(pred.numpy())]
+            stops.append((np.array(brakes, bool), brake_labels(batch["target_speed"]).numpy() > 0.5, batch["speed"].reshape(-1).numpy()))
+        else:
+            pred = torch.as_tensor(agent.predict_waypoints(batch)).float()
         target = batch["waypoints"]
         ade, fde = displacement_errors(pred, target)
         pred_np, target_np = pred.numpy(), target.numpy()
@@ -272,7 +308,8 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
     results = {"agent": agent.name, "mode": MODE, "data": str(cfg.data), "checkpoint": cfg.checkpoint, "stride": cfg.stride,
                "num_logs": len(logs), "num_samples": len(indices), "summary": summarize_open_loop(logs),
                "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)},
-               "turns": turn_summary(np.concatenate([p for p, _ in last_y]), np.concatenate([t for _, t in last_y])), "logs": logs,
+               "turns": turn_summary(np.concatenate([p for p, _ in last_y]), np.concatenate([t for _, t in last_y])),
+               "stops": stop_summary(*(np.concatenate(column) for column in zip(*stops))) if stops else None, "logs": logs,
                "wall_s": round(time.perf_counter() - t0, 1), "command": command,
                "provenance": run_provenance(command, getattr(agent, "checkpoint", None))}
     out = Path(cfg.out)
