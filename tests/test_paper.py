@@ -87,3 +87,15 @@ def test_the_papers_ordering_is_tested_pair_by_pair(folders, monkeypatch):
     assert found[1]["verdict"] == "holds" and found[1]["ours"] > 0
     md = paper.render("t", "markdown")
     assert "Teacher > Expert (paper +8.00): reversed" in md and "Expert > Basic" in md
+
+
+def test_an_evaluation_is_estimated_from_a_measured_run_of_the_agent_or_of_another_camera_agent(folders):
+    def write(name, agent, elapsed_s):
+        (folders / "canonical" / f"{name}_longest6.json").write_text(json.dumps({"agent": agent, "repetitions": 3, "elapsed_s": elapsed_s}))
+
+    assert paper._measured_minutes("tcp") is None
+    write("teacher_full", "teacher", 840.0)
+    assert paper._measured_minutes("teacher") == 14.0 and paper._measured_minutes("tcp") is None
+    write("cat", "cat", 4800.0)
+    assert paper._measured_minutes("cat") == 80.0 and paper._measured_minutes("tcp") == 80.0  # the camera agents drive alike
+    assert paper._measured_minutes("rl_expert") is None

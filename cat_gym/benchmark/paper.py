@@ -168,16 +168,25 @@ def _logs(folder: str) -> int:
     return len(list(Path(folder).glob("*.h5"))) if Path(folder).is_dir() else 0
 
 
+CAMERA_AGENTS = ("cat", "tcp", "bc", "lbc")
+"""Agents that drive from the cameras: each tick renders them and runs a camera model, several times the BEV agents' cost."""
+
+
 def _measured_minutes(agent: str) -> float | None:
-    """Minutes of an existing longest6 evaluation of ``agent`` (its ``elapsed_s``), if any."""
+    """Minutes of an existing longest6 evaluation of ``agent`` (its ``elapsed_s``), or, for a camera agent without one,
+    of another camera agent's; None when there is none."""
+    measured: dict[str, float] = {}
     for path in sorted(CANONICAL.glob(f"*_{SUITE}.json")):
         try:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if data.get("agent") == agent and data.get("repetitions") == REPETITIONS and data.get("elapsed_s"):
-            return float(data["elapsed_s"]) / 60.0
-    return None
+        if data.get("repetitions") == REPETITIONS and data.get("elapsed_s"):
+            measured.setdefault(data.get("agent"), float(data["elapsed_s"]) / 60.0)
+    if agent in measured:
+        return measured[agent]
+    cameras = [measured[name] for name in CAMERA_AGENTS if name in measured]
+    return max(cameras) if agent in CAMERA_AGENTS and cameras else None
 
 
 def row_steps(row: Row) -> list[Step]:
