@@ -101,6 +101,17 @@ def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp
     assert agent.env_settings["camera_rig"]["fov_deg"] == 100.0
     with pytest.raises(ValueError, match="rgb_front"):
         agent.act(None, {"bev": np.zeros((21, 96, 96), np.uint8)})
+    # lockstep: one forward pass for several routes gives each the actions it gets alone
+    rng = np.random.default_rng(0)
+    width, height = agent.config.camera_size
+    observations = [{"rgb_front": rng.integers(0, 256, (3, height, width), dtype=np.uint8), "speed": np.array([s], np.float32),
+                     "goal": np.array([20.0, g], np.float32), "command": c} for s, g, c in ((0.0, 0.0, 3), (6.0, -8.0, 1), (3.0, 5.0, 4))]
+    together, alone = [agent.spawn() for _ in observations], [agent.spawn() for _ in observations]
+    for _ in range(3):
+        batched = TcpAgent.act_batch(together, observations)
+        for twin, obs, action in zip(alone, observations, batched):
+            np.testing.assert_array_equal(twin.act(None, obs), action)
+    assert together[0].controller is not together[1].controller and together[0].fusion is not together[1].fusion
     results = evaluate(EvalConfig(agent="tcp", checkpoint=f"{cfg.out}/best.pt", suite="quick", routes=[0], out=str(tmp_path / "ev")),
                        progress=False)
     assert results["routes"][0]["status"] in ROUTE_STATUSES and results["routes"][0]["status"] != "failed"

@@ -6,13 +6,13 @@ Of the shared driving rules (DESIGN section 5) it applies the controller to its 
 speed cap and creep rule; to the fused action the controller's 35 km/h cap (no throttle above it)
 and, while the controller creeps, the trajectory's acceleration (the creep rule is not diluted by
 the fusion). TCP's fusion is part of its model's output, not a rule on top: it reads only the two
-branches. Nothing privileged. One route at a time (no lockstep batches).
+branches. Nothing privileged. Several routes drive in lockstep with one forward pass (``act_batch``).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,23 +46,39 @@ def controller_waypoints(waypoints: np.ndarray) -> np.ndarray:
 
 
 class TcpAgent:
-    """The TCP-like model alone (agent ``tcp``); ``checkpoint`` a ``tcp`` run's ``best.pt`` (None: ``SHIPPED_CHECKPOINT``);
-    ``controller``: ``WaypointController`` settings for the trajectory branch."""
+    """The TCP-like model alone (agent ``tcp``).
+
+    Args:
+        checkpoint: a ``tcp`` run's ``best.pt`` (None: ``SHIPPED_CHECKPOINT``).
+        threads: torch threads of this process (evaluation runs one worker per core).
+        controller: ``WaypointController`` settings for the trajectory branch.
+        forward_batch: every forward pass runs on this many samples, the observations of the routes driven together
+            (``act_batch``, ``cat-gym evaluate``'s lockstep workers) padded with zeros, so a route drives the same alone or
+            beside others (as ``policies.teacher_agent.TeacherAgent``'s).
+
+    After each ``act``, ``info`` holds the trajectory branch's ``waypoints`` (steps, 2), the control branch's
+    ``control_action`` and the controller's ``trajectory_action``.
+    """
 
     name = "tcp"
     observation = "student"
 
-    def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None):
+    def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
+                 forward_batch: int = 16):
         from cat_gym.training.common import set_threads
         from policies.teacher_agent import checkpoint_path
 
         path = checkpoint_path(checkpoint, SHIPPED_CHECKPOINT, self.name, TRAIN_HINT)
+        if isinstance(forward_batch, bool) or not isinstance(forward_batch, int) or forward_batch < 1:
+            raise ValueError(f"forward_batch={forward_batch!r} is invalid: expected a positive integer")
+        self.forward_batch = forward_batch
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = load_tcp(path)
         self.config = self.model.cfg
         self.env_settings: dict[str, Any] = self.config.env_settings()
-        self.controller = WaypointController(**dict(controller or {}))
+        self._controller_kwargs = dict(controller or {})
+        self.controller = WaypointController(**self._controller_kwargs)
         self.fusion = Fusion()
         self.info: dict[str, Any] = {}
 
@@ -71,20 +87,50 @@ class TcpAgent:
         self.fusion.reset()
         self.info = {}
 
-    @torch.no_grad()
+    def spawn(self) -> TcpAgent:
+        """An agent with the same model (shared) and its own controller, fusion history and info: one per route of a
+        lockstep batch."""
+        twin = object.__new__(type(self))
+        twin.__dict__.update(self.__dict__)
+        twin.controller = WaypointController(**self._controller_kwargs)
+        twin.fusion = Fusion()
+        twin.info = {}
+        return twin
+
     def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
-        if obs is None or "rgb_front" not in obs:
-            raise ValueError("the tcp agent needs the student observation (rgb_front, speed, goal, command) of CatUrban-Student-v0")
-        width, height = self.config.camera_size
-        if tuple(np.shape(obs["rgb_front"])) != (3, height, width):
-            raise ValueError(f"rgb_front of shape {tuple(np.shape(obs['rgb_front']))} given; this model reads (3, {height}, {width}) "
-                             f"(env settings {self.env_settings})")
-        speed = float(np.asarray(obs["speed"]).reshape(-1)[0])
-        goal = torch.as_tensor(obs["goal"], dtype=torch.float32)[None]
-        out = self.model(torch.as_tensor(obs["rgb_front"])[None], torch.tensor([speed]), goal,
-                         torch.tensor([int(obs["command"])]))
-        control_action = action_mean(out["beta"][0, 0]).numpy()
-        waypoints = out["waypoints"][0].numpy()
+        return type(self).act_batch([self], [obs])[0]
+
+    @classmethod
+    @torch.no_grad()
+    def act_batch(cls, agents: Sequence[TcpAgent], observations: Sequence[Mapping[str, Any] | None]) -> list[np.ndarray]:
+        """One forward pass of the (shared) model for every agent's observation, then each agent's fusion and controller:
+        the same actions as ``act`` on each alone (``forward_batch``)."""
+        first = agents[0]
+        width, height = first.config.camera_size
+        for obs in observations:
+            if obs is None or "rgb_front" not in obs:
+                raise ValueError("the tcp agent needs the student observation (rgb_front, speed, goal, command) of CatUrban-Student-v0")
+            if tuple(np.shape(obs["rgb_front"])) != (3, height, width):
+                raise ValueError(f"rgb_front of shape {tuple(np.shape(obs['rgb_front']))} given; this model reads (3, {height}, {width}) "
+                                 f"(env settings {first.env_settings})")
+        size = first.forward_batch
+        if len(observations) > size:
+            raise ValueError(f"{len(observations)} observations for a forward batch of {size}")
+        images = np.zeros((size, 3, height, width), np.uint8)
+        speed, goal, command = np.zeros(size, np.float32), np.zeros((size, 2), np.float32), np.zeros(size, np.int64)
+        for k, obs in enumerate(observations):
+            images[k] = obs["rgb_front"]
+            speed[k] = float(np.asarray(obs["speed"]).reshape(-1)[0])
+            goal[k] = np.asarray(obs["goal"], np.float32).reshape(2)
+            command[k] = int(obs["command"])
+        out = first.model(torch.from_numpy(images), torch.from_numpy(speed), torch.from_numpy(goal), torch.from_numpy(command))
+        control_actions = action_mean(out["beta"][: len(observations), 0]).numpy()
+        all_waypoints = out["waypoints"][: len(observations)].numpy()
+        return [agent._control(float(speed[k]), all_waypoints[k], control_actions[k]) for k, agent in enumerate(agents)]
+
+    def _control(self, speed: float, waypoints: np.ndarray, control_action: np.ndarray) -> np.ndarray:
+        """TCP's fusion of the control branch's action and the controller's action on the trajectory, with the shared
+        creep rule and speed cap."""
         creeping = self.controller.creeping(speed)
         trajectory_action = self.controller.control(controller_waypoints(waypoints), speed)
         action = self.fusion(control_action, trajectory_action)
