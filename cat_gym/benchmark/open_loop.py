@@ -105,8 +105,8 @@ def stop_summary(agent_brakes: np.ndarray, expert_stops: np.ndarray, speed_mps: 
     out: dict[str, Any] = {"standing_below_mps": STANDING_MPS}
     for name, mask in (("moving", speed_mps >= STANDING_MPS), ("standing", speed_mps < STANDING_MPS)):
         stops, goes = mask & expert_stops, mask & ~expert_stops
-        out[name] = {"samples": int(mask.sum()), "expert_stops": share(expert_stops[mask]), "brakes_when_expert_stops": share(agent_brakes[stops]),
-                     "brakes_when_expert_goes": share(agent_brakes[goes])}
+        out[name] = {"samples": int(mask.sum()), "expert_stops": share(expert_stops[mask]),
+                     "brakes_when_expert_stops": share(agent_brakes[stops]), "brakes_when_expert_goes": share(agent_brakes[goes])}
     return out
 
 
