@@ -120,8 +120,9 @@ TABLES: dict[str, list[Row]] = {
         Row("rl_expert", "Roach-like RL expert", 60.1, "rl_expert", f"{RUNS}/rl_expert/best.zip",
             ("rl", "--out", f"{RUNS}/rl_expert", "--steps", "10000000")),
         _teacher("basic", 24.1), _teacher("history", 52.8), _teacher("forecast", 65.7), _teacher("full", 73.3),
-        Row("tcp", "TCP-like", None, "tcp", f"{RUNS}/tcp/best.pt",
-            ("tcp", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/tcp")),
+        # the shipped TCP-like checkpoint is this row's (cat-gym train tcp --data data/train --val-data data/val --preset cpu;
+        # results/tcp/README.md)
+        Row("tcp", "TCP-like", None, "tcp", "policies/checkpoints/tcp_cpu.pt"),
         Row("bc", "Behaviour cloning", None, "bc", f"{RUNS}/bc/best.pt",
             ("bc", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/bc")),
         Row("lbc", "LBC-like", None, "lbc", f"{RUNS}/lbc/best.pt",
