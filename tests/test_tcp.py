@@ -124,3 +124,17 @@ def test_the_training_bench_measures_tcp_without_a_reference(quick_logs):
                                               precision="fp32"), progress=False)
     assert result["kind"] == "tcp" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
     assert result["gflop_per_sample"] > 0 and result["reference"] is None and "model_speedup" not in result
+
+
+def test_the_shipped_tcp_checkpoint_drives_a_quick_route_to_its_end(tmp_path):
+    """policies/checkpoints/tcp_cpu.pt (results/tcp/README.md) on quick route 3, repetition 0: it completed all four quick
+    routes when shipped (DS 22.4 over them, 45.6 on this one: it runs red lights)."""
+    from baselines.tcp.agent import SHIPPED_CHECKPOINT
+
+    ckpt = torch.load(SHIPPED_CHECKPOINT, weights_only=True)
+    assert ckpt["kind"] == "tcp" and ckpt["command"].startswith("cat-gym train tcp --data data/train")
+    results = evaluate(EvalConfig(agent="tcp", suite="quick", routes=[3], out=str(tmp_path / "ev"), agent_kwargs={"forward_batch": 1}),
+                       progress=False)
+    record = results["routes"][0]
+    assert record["status"] == "completed" and record["rc"] == 100.0, record
+    assert results["provenance"]["checkpoint"] == "tcp_cpu.pt"
