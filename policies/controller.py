@@ -121,6 +121,11 @@ class WaypointController:
         index = min(self.aim_index, len(wp) - 1)
         return index if np.hypot(*wp[index]) >= self.min_aim_m else len(wp) - 1
 
+    def plan_stops(self, desired_mps: float) -> bool:
+        """Whether a plan asking for ``desired_mps`` (``plan_speed_mps``) is a stop: its mean step is under ``brake_step_m``
+        (``control`` brakes outside a creep)."""
+        return desired_mps < self.brake_step_m / WAYPOINT_SPACING_S
+
     def control(self, waypoints: np.ndarray, speed_mps: float, brake: bool = False, hold: bool = False,
                 pause: bool = False) -> np.ndarray:
         """``brake``: the agent's own wish to stop (a brake classifier): full brake whatever the
@@ -149,7 +154,7 @@ class WaypointController:
         if self._creep_left_s > 0.0:
             self._creep_left_s -= self.dt_s
             desired = max(desired, self.creep_speed_mps)
-        brake = bool(hold) or bool(pause) or ((bool(brake) or desired < self.brake_step_m / WAYPOINT_SPACING_S) and self._creep_left_s <= 0.0)
+        brake = bool(hold) or bool(pause) or ((bool(brake) or self.plan_stops(desired)) and self._creep_left_s <= 0.0)
         aim = wp[self.aim_point_index(wp)]
         if self.lateral == "pursuit":
             steer_left = pursuit_steer_left(float(aim[0]), float(aim[1]), self.wheelbase_m, min_distance_m=0.5)

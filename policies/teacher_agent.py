@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from policies.config_checks import check_positive_ints
 from policies.controller import WaypointController
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_cpu_full.pt"
@@ -117,6 +118,24 @@ def make_route_keeper(route_keeper: bool | Mapping[str, Any] | None, env_setting
     return RouteKeeper(env_settings["bev_channels"], env_settings["bev_size"], env_settings["pixels_per_meter"], **route_keeper)
 
 
+def lockstep_batch(observations: Sequence[Mapping[str, Any]], keys: Sequence[str], size: int) -> dict[str, np.ndarray]:
+    """The observations of the routes driven together as one forward batch of ``size`` samples, zero-padded: each of
+    ``keys`` stacked, ``speed`` (size, 1) and ``goal`` (size, 2) float32, ``command`` (size,) int64; ValueError for more
+    observations than ``size``. A learned agent's ``act_batch`` feeds it to its model."""
+    if len(observations) > size:
+        raise ValueError(f"{len(observations)} observations for a forward batch of {size}")
+    first = observations[0]
+    batch = {key: np.zeros((size, *np.shape(first[key])), np.asarray(first[key]).dtype) for key in keys}
+    batch.update(speed=np.zeros((size, 1), np.float32), goal=np.zeros((size, 2), np.float32), command=np.zeros(size, np.int64))
+    for k, obs in enumerate(observations):
+        for key in keys:
+            batch[key][k] = obs[key]
+        batch["speed"][k] = np.asarray(obs["speed"], np.float32).reshape(1)
+        batch["goal"][k] = np.asarray(obs["goal"], np.float32).reshape(2)
+        batch["command"][k] = int(obs["command"])
+    return batch
+
+
 class TeacherAgent:
     """The privileged teacher's model alone, driving through ``WaypointController``.
 
@@ -158,9 +177,8 @@ class TeacherAgent:
                                             or not brake_threshold >= 0.0):
             raise ValueError(f"brake_threshold={brake_threshold!r} is invalid: expected a probability >= 0 (or None to ignore the classifier)")
         self.brake_threshold = None if brake_threshold is None else float(brake_threshold)
-        if isinstance(forward_batch, bool) or not isinstance(forward_batch, int) or forward_batch < 1:
-            raise ValueError(f"forward_batch={forward_batch!r} is invalid: expected a positive integer")
         self.forward_batch = forward_batch
+        check_positive_ints(self, ("forward_batch",))
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = self.load_model(path)
@@ -210,13 +228,16 @@ class TeacherAgent:
         """(B, 10, 2) ego-frame waypoints of each sample's command (``predict``'s)."""
         return self.predict(batch)["waypoints"]
 
+    def wants_brake(self, brake_prob: float | None) -> bool:
+        """The brake classifier's wish: its probability above ``brake_threshold`` (never without a classifier or threshold)."""
+        return brake_prob is not None and self.brake_threshold is not None and brake_prob > self.brake_threshold
+
     def would_brake(self, waypoints: np.ndarray, brake_prob: float | None) -> bool:
         """Whether this agent's controller brakes for a plan and brake probability (outside a creep): the brake
-        classifier above ``brake_threshold``, or a plan slower than the controller's brake step."""
-        from policies.controller import WAYPOINT_SPACING_S, plan_speed_mps
+        classifier's wish, or a plan the controller takes for a stop (``WaypointController.plan_stops``)."""
+        from policies.controller import plan_speed_mps
 
-        wish = brake_prob is not None and self.brake_threshold is not None and brake_prob > self.brake_threshold
-        return bool(wish or plan_speed_mps(waypoints) < self.controller.brake_step_m / WAYPOINT_SPACING_S)
+        return bool(self.wants_brake(brake_prob) or self.controller.plan_stops(plan_speed_mps(waypoints)))
 
     def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
         return type(self).act_batch([self], [obs])[0]
@@ -231,28 +252,19 @@ class TeacherAgent:
             if obs is None or any(key not in obs for key in keys):
                 raise ValueError(f"the {cls.name} agent needs the observation keys {', '.join(keys)}, goal, command and speed "
                                  f"(the {cls.observation} observation)")
-        model, size = agents[0].model, agents[0].forward_batch
-        if len(observations) > size:
-            raise ValueError(f"{len(observations)} observations for a forward batch of {size}")
-        inputs = {key: np.zeros((size, *np.shape(observations[0][key])), np.asarray(observations[0][key]).dtype) for key in keys}
-        speed, goal = np.zeros((size, 1), np.float32), np.zeros((size, 2), np.float32)
-        for k, obs in enumerate(observations):
-            for key in keys:
-                inputs[key][k] = obs[key]
-            speed[k], goal[k] = np.asarray(obs["speed"], np.float32).reshape(1), np.asarray(obs["goal"], np.float32).reshape(2)
-        out = model(*(torch.from_numpy(inputs[key]) for key in keys), torch.from_numpy(speed), torch.from_numpy(goal))
-        commands = [int(obs["command"]) for obs in observations]
-        waypoints = out["waypoints"][torch.arange(len(commands)), torch.as_tensor(commands)].numpy().astype(np.float64)
-        command_probs = torch.sigmoid(out["command_logits"][: len(commands)]).numpy()
-        brake_probs = torch.sigmoid(out["brake_logit"][: len(commands)]).numpy() if "brake_logit" in out else None
+        n = len(observations)
+        batch = lockstep_batch(observations, keys, agents[0].forward_batch)
+        speed = batch["speed"]
+        out = agents[0].model(*(torch.from_numpy(batch[key]) for key in keys), torch.from_numpy(speed), torch.from_numpy(batch["goal"]))
+        waypoints = out["waypoints"][torch.arange(n), torch.from_numpy(batch["command"][:n])].numpy().astype(np.float64)
+        command_probs = torch.sigmoid(out["command_logits"][:n]).numpy()
+        brake_probs = torch.sigmoid(out["brake_logit"][:n]).numpy() if "brake_logit" in out else None
         actions = []
         for k, (agent, obs) in enumerate(zip(agents, observations)):
             agent.info = {"waypoints": waypoints[k], "command_probs": command_probs[k]}
-            brake = False
             if brake_probs is not None:
                 agent.info["brake_prob"] = float(brake_probs[k])
-                brake = agent.brake_threshold is not None and agent.info["brake_prob"] > agent.brake_threshold
-            actions.append(agent._control(obs, waypoints[k], float(speed[k, 0]), brake))
+            actions.append(agent._control(obs, waypoints[k], float(speed[k, 0]), agent.wants_brake(agent.info.get("brake_prob"))))
         return actions
 
     def _control(self, obs: Mapping[str, Any], waypoints: np.ndarray, speed_mps: float, brake: bool) -> np.ndarray:

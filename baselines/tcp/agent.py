@@ -21,7 +21,9 @@ import torch
 
 from baselines.tcp.fusion import Fusion
 from baselines.tcp.model import Tcp, TcpConfig, action_mean
+from policies.config_checks import check_positive_ints
 from policies.controller import WaypointController
+from policies.teacher_agent import checkpoint_path, lockstep_batch
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" / "checkpoints" / "tcp_cpu.pt"
 """The TCP-like model shipped with the project (``cat-gym train tcp --preset cpu``, its ``best.pt``)."""
@@ -66,12 +68,10 @@ class TcpAgent:
     def __init__(self, checkpoint: str | os.PathLike | None = None, threads: int = 1, controller: Mapping[str, Any] | None = None,
                  forward_batch: int = 16):
         from cat_gym.training.common import set_threads
-        from policies.teacher_agent import checkpoint_path
 
         path = checkpoint_path(checkpoint, SHIPPED_CHECKPOINT, self.name, TRAIN_HINT)
-        if isinstance(forward_batch, bool) or not isinstance(forward_batch, int) or forward_batch < 1:
-            raise ValueError(f"forward_batch={forward_batch!r} is invalid: expected a positive integer")
         self.forward_batch = forward_batch
+        check_positive_ints(self, ("forward_batch",))
         set_threads(threads)
         self.checkpoint = str(path)
         self.model, _ = load_tcp(path)
@@ -113,20 +113,12 @@ class TcpAgent:
             if tuple(np.shape(obs["rgb_front"])) != (3, height, width):
                 raise ValueError(f"rgb_front of shape {tuple(np.shape(obs['rgb_front']))} given; this model reads (3, {height}, {width}) "
                                  f"(env settings {first.env_settings})")
-        size = first.forward_batch
-        if len(observations) > size:
-            raise ValueError(f"{len(observations)} observations for a forward batch of {size}")
-        images = np.zeros((size, 3, height, width), np.uint8)
-        speed, goal, command = np.zeros(size, np.float32), np.zeros((size, 2), np.float32), np.zeros(size, np.int64)
-        for k, obs in enumerate(observations):
-            images[k] = obs["rgb_front"]
-            speed[k] = float(np.asarray(obs["speed"]).reshape(-1)[0])
-            goal[k] = np.asarray(obs["goal"], np.float32).reshape(2)
-            command[k] = int(obs["command"])
-        out = first.model(torch.from_numpy(images), torch.from_numpy(speed), torch.from_numpy(goal), torch.from_numpy(command))
-        control_actions = action_mean(out["beta"][: len(observations), 0]).numpy()
-        all_waypoints = out["waypoints"][: len(observations)].numpy()
-        return [agent._control(float(speed[k]), all_waypoints[k], control_actions[k]) for k, agent in enumerate(agents)]
+        n = len(observations)
+        batch = lockstep_batch(observations, ("rgb_front",), first.forward_batch)
+        out = first.model(*(torch.from_numpy(batch[key]) for key in ("rgb_front", "speed", "goal", "command")))
+        control_actions = action_mean(out["beta"][:n, 0]).numpy()
+        all_waypoints = out["waypoints"][:n].numpy()
+        return [agent._control(float(batch["speed"][k, 0]), all_waypoints[k], control_actions[k]) for k, agent in enumerate(agents)]
 
     def _control(self, speed: float, waypoints: np.ndarray, control_action: np.ndarray) -> np.ndarray:
         """TCP's fusion of the control branch's action and the controller's action on the trajectory, with the shared
