@@ -124,7 +124,8 @@ class TeacherConfig:
             raise ValueError(f"preset={self.preset!r} is invalid: expected one of {tuple(PRESETS)}")
         if self.bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels={self.bev_channels!r} is invalid: expected one of {tuple(BEV_CHANNEL_PRESETS)}")
-        check_positive_ints(self, ("bev_size", "base_width", "hidden_dim", "speed_dim", "goal_dim", "command_dim", "cast_hidden", "refine_iterations"))
+        check_positive_ints(self, ("bev_size", "base_width", "hidden_dim", "speed_dim", "goal_dim", "command_dim", "cast_hidden",
+                                   "refine_iterations"))
         if self.bev_size < 32:
             raise ValueError(f"bev_size={self.bev_size!r} is invalid: expected at least 32 px")
         if not isinstance(self.pixels_per_meter, (int, float)) or isinstance(self.pixels_per_meter, bool) or not self.pixels_per_meter > 0:

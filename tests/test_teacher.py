@@ -670,7 +670,8 @@ def test_the_teacher_agent_brakes_for_its_classifier_or_a_plan_below_the_brake_s
     assert agent.would_brake(np.zeros((10, 2)), None) and agent.would_brake(straight * 0.1, 0.0)  # 0.1 m steps: below 0.2 m
     assert agent.would_brake(straight, 0.9) and not agent.would_brake(straight, 0.1) and not agent.would_brake(straight, None)
     out = agent.predict(_batch(agent.config, 3))
-    assert out["waypoints"].shape == (3, 10, 2) and out["brake_prob"].shape == (3,) and bool(((out["brake_prob"] >= 0) & (out["brake_prob"] <= 1)).all())
+    assert out["waypoints"].shape == (3, 10, 2) and out["brake_prob"].shape == (3,)
+    assert bool(((out["brake_prob"] >= 0) & (out["brake_prob"] <= 1)).all())
 
 
 def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path):
@@ -704,8 +705,8 @@ def test_the_training_bench_reports_the_contracts_figures(logs, tmp_path):
     from cat_gym.training.bench import TrainBenchConfig, run_train_bench
 
     out = tmp_path / "bench.json"
-    result = run_train_bench(TrainBenchConfig(data=str(logs), batches=2, batch_size=8, threads=1, workers=0, precision="fp32", out=str(out)),
-                             progress=False)
+    result = run_train_bench(TrainBenchConfig(data=str(logs), batches=2, batch_size=8, threads=1, workers=0, precision="fp32",
+                                              out=str(out)), progress=False)
     assert json.loads(out.read_text()) == result
     assert {"kind", "preset", "threads", "batch_size", "samples_per_s", "model_samples_per_s", "data_fraction", "gflop_per_sample",
             "command"} <= set(result)

@@ -202,8 +202,8 @@ def run_train_bench(cfg: TrainBenchConfig, progress: bool = True) -> dict[str, A
     if reference is not None:
         described, reference_model, reference_trainer = reference
         reference_optimizer = torch.optim.Adam(reference_model.parameters(), lr=train_cfg.lr)
-        result["reference"] = {**described,
-                               "model_samples_per_s": round(model_throughput(reference_trainer, reference_model, kept, reference_optimizer), 1),
+        reference_speed = model_throughput(reference_trainer, reference_model, kept, reference_optimizer)
+        result["reference"] = {**described, "model_samples_per_s": round(reference_speed, 1),
                                "gflop_per_sample": round(forward_gflop(reference_model, kept[0], reference_trainer.task.forward), 4),
                                "parameters": sum(p.numel() for p in reference_model.parameters())}
         result["model_speedup"] = round(result["model_samples_per_s"] / result["reference"]["model_samples_per_s"], 2)

@@ -112,8 +112,8 @@ class StudentConfig:
         object.__setattr__(self, "feature_shapes", tuple(tuple(int(v) for v in s) for s in self.feature_shapes))
         object.__setattr__(self, "adapter_layers", tuple(int(v) for v in self.adapter_layers))
         check_rig(self.camera_rig)
-        check_positive_ints(self, ("encoder_width", "heads", "points", "ffn_mult", "seg_grid", "adapter_upsample", "hidden_dim", "speed_dim", "goal_dim",
-                     "command_dim", "cast_hidden", "refine_iterations", "bev_size"))
+        check_positive_ints(self, ("encoder_width", "heads", "points", "ffn_mult", "seg_grid", "adapter_upsample", "hidden_dim",
+                                   "speed_dim", "goal_dim", "command_dim", "cast_hidden", "refine_iterations", "bev_size"))
         width, height = self.camera_size
         check_crop_top(self.crop_top, height)
         if (height - self.crop_top) % 16 or width % 16:
