@@ -31,7 +31,8 @@ import numpy as np
 
 from cat_gym.world.queries import rects_overlap
 from cat_gym.world.state import DT_S, LIGHT_RED, LIGHT_YELLOW, PEDESTRIAN_RADIUS_M
-from cat_gym.world.vehicles import WHY_OBSTACLE, conflict_zones, travel_time
+from cat_gym.world.traffic_kernels import WHY_OBSTACLE, travel_time
+from cat_gym.world.vehicles import conflict_zones
 from policies.controller import PID
 
 CRUISE_MPS = 8.0

@@ -132,7 +132,7 @@ def test_the_recorded_command_repeats_routes_and_agent_arguments():
 def test_trace_writes_the_context_of_each_counted_infraction(tmp_path):
     """The blind route follower runs a red light and into actors on quick route 0: each gets a trace entry."""
     from cat_gym.benchmark.trace import TRACE, TRACED_KINDS
-    from cat_gym.world.vehicles import WHY_NAMES
+    from cat_gym.world.traffic_kernels import WHY_NAMES
 
     cfg = EvalConfig(agent="route_follower", suite="quick", routes=[0], out=str(tmp_path / "ev"), trace=True)
     results = evaluate(cfg, progress=False)

@@ -8,7 +8,7 @@ from cat_gym.world.routes import CHANGELANELEFT, CHANGELANERIGHT, LANEFOLLOW, Go
 from cat_gym.world.state import LIGHT_RED
 from cat_gym.world.town_builder import build_town
 from cat_gym.world.towns import TOWN_NAMES, load_town, town_spec
-from cat_gym.world.vehicles import WHY_NAMES
+from cat_gym.world.traffic_kernels import WHY_NAMES
 from cat_gym.world.world import World
 
 

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from cat_gym.world.geometry import world_to_ego, wrap_angle
-from cat_gym.world.vehicles import WHY_NAMES
+from cat_gym.world.traffic_kernels import WHY_NAMES
 from policies.controller import plan_speed_mps
 
 TRACE = "trace.jsonl"
