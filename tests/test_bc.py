@@ -69,3 +69,16 @@ def test_the_training_bench_measures_bc_beside_the_aligned_model(quick_logs):
     # the alignment's deformable attention costs arithmetic the pooled model does not have
     assert result["reference"]["gflop_per_sample"] > result["gflop_per_sample"] > 0
     assert result["command"].startswith("cat-gym bench --train bc --preset cpu")
+
+
+def test_the_shipped_bc_checkpoint_drives_a_quick_route_to_its_end(tmp_path):
+    """policies/checkpoints/bc_cpu.pt (results/bc/README.md) on quick route 3, repetition 0: it completed it when shipped
+    (DS 22.0; over the four quick routes DS 13.4, three completed, one timed out)."""
+    from baselines.bc.agent import SHIPPED_CHECKPOINT
+
+    ckpt = load_checkpoint(SHIPPED_CHECKPOINT, kind="bc")
+    assert ckpt["command"].startswith("cat-gym train bc --data data/train") and ckpt["model_config"]["alignment"] is False
+    results = evaluate(EvalConfig(agent="bc", suite="quick", routes=[3], out=str(tmp_path / "ev"), agent_kwargs=ONE_ROUTE), progress=False)
+    record = results["routes"][0]
+    assert record["status"] == "completed" and record["rc"] == 100.0, record
+    assert results["provenance"]["checkpoint"] == "bc_cpu.pt"

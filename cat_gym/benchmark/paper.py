@@ -123,8 +123,8 @@ TABLES: dict[str, list[Row]] = {
         # the shipped TCP-like checkpoint is this row's (cat-gym train tcp --data data/train --val-data data/val --preset cpu;
         # results/tcp/README.md)
         Row("tcp", "TCP-like", None, "tcp", "policies/checkpoints/tcp_cpu.pt"),
-        Row("bc", "Behaviour cloning", None, "bc", f"{RUNS}/bc/best.pt",
-            ("bc", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/bc")),
+        # the shipped behaviour-cloning checkpoint is this row's (results/bc/README.md)
+        Row("bc", "Behaviour cloning", None, "bc", "policies/checkpoints/bc_cpu.pt"),
         Row("lbc", "LBC-like", None, "lbc", f"{RUNS}/lbc/best.pt",
             ("lbc", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/lbc")),
         *[_student(name, label, paper) for name, (label, paper) in STUDENT_ROWS.items()],
