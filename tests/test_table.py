@@ -12,7 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from cat_gym.benchmark.table import ResultsWarning, add_parser, load_results, make_table, paired_differences, paired_table
+from cat_gym.benchmark.table import (
+    ResultsWarning,
+    add_parser,
+    collision_summary,
+    collision_table,
+    load_results,
+    make_table,
+    paired_differences,
+    paired_table,
+)
 
 HEADER = "| Method | DS | RC | IS | Ped | Veh | LC | Red | OR | Dev | TO | Blk |"
 
@@ -281,3 +290,27 @@ def test_paired_table_in_three_formats_and_its_errors(two_agents: list[Path], tm
     elsewhere = dict(results[1], routes=[dict(r, route="x" + r["route"]) for r in results[1]["routes"]])
     with pytest.raises(ValueError, match="no drive"):
         paired_table([results[0], elsewhere])
+
+
+def test_collisions_count_the_same_vehicle_again_and_quick_repeats(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def hit(t: float, actor: int) -> dict:
+        return {"kind": "vehicle", "t": t, "x": 0.0, "y": 0.0, "actor_id": actor}
+
+    first = route(0, "r0", 1500.0, 100.0, 0.1, 10.0, [])
+    # vehicles 7, 7 again 4 s later, then 9 after 30 s; a pedestrian between them does not count
+    first["infractions"] = [hit(10.0, 7), hit(14.0, 7), {"kind": "pedestrian", "t": 20.0, "x": 0.0, "y": 0.0, "actor_id": 100}, hit(44.0, 9)]
+    second = route(1, "r0", 500.0, 100.0, 0.6, 60.0, [])
+    second["infractions"] = [hit(5.0, 7)]  # car 7 of another drive is a first hit
+    summary = collision_summary({"routes": [first, second]})
+    # 4 collisions on 2 km; 1 of them a car already hit on its drive; gaps 4 s and 30 s (one under 10 s)
+    assert summary == {"collisions": 4, "per_km": 2.0, "same_actor": 0.25, "quick_repeat": 0.5, "median_gap_s": 17.0}
+    assert collision_summary({"routes": [route(0, "r0", 1000.0, 100.0, 1.0, 100.0, ["red_light"])]}) == {
+        "collisions": 0, "per_km": 0.0, "same_actor": None, "quick_repeat": None, "median_gap_s": None}
+    folder = write_results(tmp_path, "cat", [first, second], repetitions=2)
+    assert run_cli(["table", str(folder), "--collisions", "--labels", "CaT"]) == 0
+    assert capsys.readouterr().out.splitlines()[2] == "| CaT | 4 | 2.00 | 25 % | 50 % | 17.0 |"
+    rows = list(csv.DictReader(io.StringIO(collision_table([load_results(folder)], "csv"))))
+    assert float(rows[0]["same_vehicle_share"]) == 0.25 and float(rows[0]["median_gap_s"]) == 17.0
+    assert "25\\%" in collision_table([load_results(folder)], "latex")
+    with pytest.raises(ValueError, match="two different tables"):
+        run_cli(["table", str(folder), str(folder), "--collisions", "--paired"])

@@ -24,6 +24,7 @@ import csv
 import io
 import json
 import math
+import statistics
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
@@ -477,6 +478,82 @@ def paired_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", la
     return "\n".join(lines) + "\n"
 
 
+REPEAT_GAP_S = 10.0
+"""``collision_summary``: a vehicle collision this soon after the drive's previous one counts as a quick repeat."""
+
+
+def collision_summary(result: Mapping[str, Any]) -> dict[str, Any]:
+    """How an agent hits vehicles, from its route records: ``collisions`` (vehicle collisions over all drives),
+    ``per_km``, ``same_actor`` (the share with a vehicle already hit on the same drive), ``quick_repeat`` (the share of
+    those with an earlier one on the drive that came less than ``REPEAT_GAP_S`` after it) and ``median_gap_s`` (between
+    consecutive vehicle collisions of a drive; None without two on any drive). Shares are None without collisions."""
+    count = same = 0
+    gaps: list[float] = []
+    km = 0.0
+    for route in result["routes"]:
+        km += float(route.get("driven_m", 0.0)) / 1000.0
+        seen: set[int] = set()
+        last_t = None
+        for infraction in route.get("infractions", []):
+            if infraction["kind"] != "vehicle":
+                continue
+            count += 1
+            actor = infraction.get("actor_id")
+            same += actor in seen
+            seen.add(actor)
+            if last_t is not None:
+                gaps.append(float(infraction["t"]) - last_t)
+            last_t = float(infraction["t"])
+    return {
+        "collisions": count,
+        "per_km": count / km if km > 0 else None,
+        "same_actor": same / count if count else None,
+        "quick_repeat": sum(gap < REPEAT_GAP_S for gap in gaps) / len(gaps) if gaps else None,
+        "median_gap_s": float(statistics.median(gaps)) if gaps else None,
+    }
+
+
+def collision_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labels: Sequence[str] | None = None) -> str:
+    """One row per result: its vehicle collisions (``collision_summary``): count, per km, the share with a car already
+    hit on that drive, the share less than ``REPEAT_GAP_S`` after the drive's previous one, and the median gap.
+
+    Raises:
+        ValueError: for an unknown format or a label count that differs from the number of results.
+    """
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    if labels is not None and len(labels) != len(results):
+        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
+    names = [str(labels[i]) if labels is not None else str(result["agent"]) for i, result in enumerate(results)]
+    summaries = [collision_summary(result) for result in results]
+    gap = f"{REPEAT_GAP_S:g}"
+    if fmt == "csv":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(["Method", "vehicle_collisions", "per_km", "same_vehicle_share", f"within_{gap}s_share", "median_gap_s"])
+        for name, s in zip(names, summaries):
+            writer.writerow([name, s["collisions"], *("" if s[k] is None else s[k] for k in ("per_km", "same_actor", "quick_repeat", "median_gap_s"))])
+        return buffer.getvalue()
+
+    def cells(s: Mapping[str, Any], percent: str) -> list[str]:
+        def share(value):
+            return "" if value is None else f"{100 * value:.0f}{percent}"
+
+        return [str(s["collisions"]), "" if s["per_km"] is None else f"{s['per_km']:.2f}", share(s["same_actor"]), share(s["quick_repeat"]),
+                "" if s["median_gap_s"] is None else f"{s['median_gap_s']:.1f}"]
+
+    header = ["Method", "Vehicle collisions", "per km", "same vehicle again", f"< {gap} s after the last", "median gap (s)"]
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(header) + " |", "|:---|" + "---:|" * (len(header) - 1)]
+        lines += ["| " + " | ".join([name.replace("|", "\\|"), *cells(s, " %")]) + " |" for name, s in zip(names, summaries)]
+        return "\n".join(lines) + "\n"
+    lines = ["% vehicle collisions over all drives; shares of them in percent, gaps between a drive's consecutive ones",
+             "\\begin{tabular}{l" + "r" * (len(header) - 1) + "}", "\\hline", " & ".join(latex_escape(h).replace("<", "$<$") for h in header) + " \\\\", "\\hline"]
+    lines += [" & ".join([latex_escape(name), *cells(s, "\\%")]) + " \\\\" for name, s in zip(names, summaries)]
+    lines += ["\\hline", "\\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
 def run_table(args: argparse.Namespace) -> int:
     """The ``cat-gym table`` command: read results files, print or write tables.
 
@@ -491,7 +568,9 @@ def run_table(args: argparse.Namespace) -> int:
     """
     results = [load_results(path) for path in args.paths]
     formats = TABLE_FORMATS if args.format == "all" else (args.format,)
-    build = paired_table if getattr(args, "paired", False) else make_table
+    if getattr(args, "paired", False) and getattr(args, "collisions", False):
+        raise ValueError("--paired and --collisions are two different tables: give one")
+    build = paired_table if getattr(args, "paired", False) else collision_table if getattr(args, "collisions", False) else make_table
     tables = {fmt: build(results, fmt, args.labels) for fmt in formats}
     if args.out is None:
         if len(formats) > 1:
@@ -537,6 +616,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="instead: the DS of each PATH after the first against the first, drive by drive (same route and repetition), "
         "mean ± standard error of the differences per repetition and over all drives",
+    )
+    parser.add_argument(
+        "--collisions",
+        action="store_true",
+        help=f"instead: how each PATH hits vehicles: collisions, per km, the share with a vehicle already hit on that drive, "
+        f"the share less than {REPEAT_GAP_S:g} s after the drive's previous one, the median gap",
     )
     parser.set_defaults(func=run_table)
     return parser
