@@ -68,8 +68,16 @@ def load_teacher(path: str | os.PathLike):
 def make_guard(guard: bool | Mapping[str, Any] | None, env_settings: Mapping[str, Any]):
     """The ``BevGuard`` of a ``guard`` argument (see ``TeacherRulesAgent``) for a BEV of
     ``env_settings`` (``bev_channels``, ``bev_size``, ``pixels_per_meter``), or None."""
-    from policies.bev_guard import (PEDESTRIAN_CORRIDOR, PEDESTRIAN_ZONE, RED_LINE_CORRIDOR, VEHICLE_AHEAD_CORRIDOR, VEHICLE_CORRIDOR,
-                                    BevGuard, Corridor, PedestrianZone)
+    from policies.bev_guard import (
+        PEDESTRIAN_CORRIDOR,
+        PEDESTRIAN_ZONE,
+        RED_LINE_CORRIDOR,
+        VEHICLE_AHEAD_CORRIDOR,
+        VEHICLE_CORRIDOR,
+        BevGuard,
+        Corridor,
+        PedestrianZone,
+    )
 
     if guard is None or guard is False:
         return None
@@ -136,7 +144,27 @@ def lockstep_batch(observations: Sequence[Mapping[str, Any]], keys: Sequence[str
     return batch
 
 
-class TeacherAgent:
+class LockstepTwins:
+    """``spawn`` for a learned agent whose routes drive in lockstep (``act_batch``): it keeps its controller settings in
+    ``_controller_kwargs`` and its per-drive state in ``controller``, ``info`` and what ``_spawned`` resets."""
+
+    _controller_kwargs: dict[str, Any]
+
+    def spawn(self):
+        """An agent with the same model (shared, not copied) and a fresh controller and state:
+        one per env of a lockstep batch (``act_batch``)."""
+        twin = object.__new__(type(self))
+        twin.__dict__.update(self.__dict__)
+        twin.controller = WaypointController(**self._controller_kwargs)
+        twin.info = {}
+        twin._spawned()
+        return twin
+
+    def _spawned(self) -> None:
+        """Fresh per-drive state of a ``spawn``ed twin (subclasses add theirs)."""
+
+
+class TeacherAgent(LockstepTwins):
     """The privileged teacher's model alone, driving through ``WaypointController``.
 
     Args:
@@ -201,18 +229,6 @@ class TeacherAgent:
         self.controller.reset()
         self.info = {}
 
-    def spawn(self):
-        """An agent with the same model (shared, not copied) and a fresh controller and state:
-        one per env of a lockstep batch (``act_batch``)."""
-        twin = object.__new__(type(self))
-        twin.__dict__.update(self.__dict__)
-        twin.controller = WaypointController(**self._controller_kwargs)
-        twin.info = {}
-        twin._spawned()
-        return twin
-
-    def _spawned(self) -> None:
-        """Fresh per-drive state of a ``spawn``ed twin (subclasses add theirs)."""
 
     @torch.no_grad()
     def predict(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:

@@ -23,7 +23,7 @@ from baselines.tcp.fusion import Fusion
 from baselines.tcp.model import Tcp, TcpConfig, action_mean
 from policies.config_checks import check_positive_ints
 from policies.controller import WaypointController
-from policies.teacher_agent import checkpoint_path, lockstep_batch
+from policies.teacher_agent import LockstepTwins, checkpoint_path, lockstep_batch
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent.parent / "policies" / "checkpoints" / "tcp_cpu.pt"
 """The TCP-like model shipped with the project (``cat-gym train tcp --preset cpu``, its ``best.pt``)."""
@@ -47,7 +47,7 @@ def controller_waypoints(waypoints: np.ndarray) -> np.ndarray:
     return out
 
 
-class TcpAgent:
+class TcpAgent(LockstepTwins):
     """The TCP-like model alone (agent ``tcp``).
 
     Args:
@@ -87,15 +87,9 @@ class TcpAgent:
         self.fusion.reset()
         self.info = {}
 
-    def spawn(self) -> TcpAgent:
-        """An agent with the same model (shared) and its own controller, fusion history and info: one per route of a
-        lockstep batch."""
-        twin = object.__new__(type(self))
-        twin.__dict__.update(self.__dict__)
-        twin.controller = WaypointController(**self._controller_kwargs)
-        twin.fusion = Fusion()
-        twin.info = {}
-        return twin
+    def _spawned(self) -> None:
+        """A ``spawn``ed twin's own fusion history."""
+        self.fusion = Fusion()
 
     def act(self, env, obs: Mapping[str, Any] | None = None) -> np.ndarray:
         return type(self).act_batch([self], [obs])[0]
