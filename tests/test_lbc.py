@@ -91,3 +91,16 @@ def test_the_training_bench_measures_lbc_beside_the_basic_teacher(quick_logs):
                                               precision="fp32"), progress=False)
     assert result["kind"] == "lbc" and result["samples_per_s"] > 0 and result["model_samples_per_s"] > 0
     assert result["reference"]["bev_channels"] == "basic" and result["gflop_per_sample"] > result["reference"]["gflop_per_sample"] > 0
+
+
+def test_the_shipped_lbc_checkpoint_drives_a_quick_route_to_its_end(tmp_path):
+    """policies/checkpoints/lbc_cpu.pt (results/lbc/README.md) on quick route 3, repetition 0: it completed it when shipped
+    (DS 51.5; over the four quick routes DS 29.8, three completed, one timed out)."""
+    from baselines.lbc.agent import SHIPPED_CHECKPOINT
+
+    ckpt = load_checkpoint(SHIPPED_CHECKPOINT, kind="lbc")
+    assert ckpt["command"].startswith("cat-gym train lbc --data data/train") and "--ablation lbc" in ckpt["command"]
+    results = evaluate(EvalConfig(agent="lbc", suite="quick", routes=[3], out=str(tmp_path / "ev"), agent_kwargs=ONE_ROUTE), progress=False)
+    record = results["routes"][0]
+    assert record["status"] == "completed" and record["rc"] == 100.0, record
+    assert results["provenance"]["checkpoint"] == "lbc_cpu.pt"

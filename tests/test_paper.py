@@ -31,9 +31,8 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
     assert "--bev-channels basic" not in text and "--checkpoint policies/checkpoints/teacher_cpu_basic.pt" in text
     assert "cat-gym evaluate --agent teacher --suite longest6 --repetitions 3" in text
     assert "waits for" not in text  # every trainer of table 1 is built
-    assert "cat-gym train lbc --data data/train --val-data data/val --preset cpu --out" in text
-    # the TCP-like and BC rows drive their shipped checkpoints
-    for kind in ("tcp", "bc"):
+    # the TCP-like, BC and LBC-like rows drive their shipped checkpoints
+    for kind in ("tcp", "bc", "lbc"):
         assert f"cat-gym train {kind} " not in text and f"--checkpoint policies/checkpoints/{kind}_cpu.pt" in text
     # each student row trains with its ablation; the rows without safety hints distil the history teacher, trained once before them
     assert "cat-gym train student --data data/train --val-data data/val --preset cpu --ablation no_alignment_no_coaching_no_fd" in text

@@ -125,8 +125,8 @@ TABLES: dict[str, list[Row]] = {
         Row("tcp", "TCP-like", None, "tcp", "policies/checkpoints/tcp_cpu.pt"),
         # the shipped behaviour-cloning checkpoint is this row's (results/bc/README.md)
         Row("bc", "Behaviour cloning", None, "bc", "policies/checkpoints/bc_cpu.pt"),
-        Row("lbc", "LBC-like", None, "lbc", f"{RUNS}/lbc/best.pt",
-            ("lbc", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--out", f"{RUNS}/lbc")),
+        # the shipped LBC-like checkpoint is this row's (results/lbc/README.md)
+        Row("lbc", "LBC-like", None, "lbc", "policies/checkpoints/lbc_cpu.pt"),
         *[_student(name, label, paper) for name, (label, paper) in STUDENT_ROWS.items()],
     ],
     "table2": [
