@@ -229,7 +229,6 @@ class TeacherAgent(LockstepTwins):
         self.controller.reset()
         self.info = {}
 
-
     @torch.no_grad()
     def predict(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor | None]:
         """``waypoints`` (B, 10, 2) in the ego frame of each sample's command and ``brake_prob`` (B,) of the brake

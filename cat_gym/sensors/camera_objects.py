@@ -46,17 +46,18 @@ def _hash01(values: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _TownProps:
+class TownProps:
     boxes: np.ndarray
-    """(B, 10) static boxes, columns as ``_BOX_COLUMNS``."""
+    """(B, 10) static boxes, world frame: x, y, z0, z1, yaw, half length, half width, r, g, b."""
     lamps: np.ndarray
     """(S * 3, 8) lamp boxes: x, y, z0, z1, yaw, half size, stop line, lamp (0 red, 1 yellow, 2 green)."""
 
 
-_PROPS_CACHE: dict[tuple, _TownProps] = {}
+_PROPS_CACHE: dict[tuple, TownProps] = {}
 
 
-def _town_props(town: TownMap) -> _TownProps:
+def town_props(town: TownMap) -> TownProps:
+    """The static boxes and lamps of ``town`` (built once per town and process)."""
     from cat_gym.sensors.bev import _town_fingerprint
 
     key = (town.name, _town_fingerprint(town))
@@ -65,7 +66,7 @@ def _town_props(town: TownMap) -> _TownProps:
     return _PROPS_CACHE[key]
 
 
-def _build_props(town: TownMap) -> _TownProps:
+def _build_props(town: TownMap) -> TownProps:
     rows = []
     sb, kinds = town.static_boxes, town.static_kind
     h = _hash01(np.arange(len(sb)))
@@ -102,7 +103,7 @@ def _build_props(town: TownMap) -> _TownProps:
         for lamp, z in ((0, _LIGHT_HEIGHT_M - 0.25), (1, _LIGHT_HEIGHT_M - 0.55), (2, _LIGHT_HEIGHT_M - 0.85)):
             lamps.append((face[0], face[1], z - 0.13, z + 0.13, yaw, 0.13, s, lamp))
     boxes = np.asarray(rows, np.float64).reshape(-1, 10)
-    return _TownProps(boxes=np.ascontiguousarray(boxes), lamps=np.asarray(lamps, np.float64).reshape(-1, 8))
+    return TownProps(boxes=np.ascontiguousarray(boxes), lamps=np.asarray(lamps, np.float64).reshape(-1, 8))
 
 
 def _far_side(town: TownMap, lane: int, stop_mid: np.ndarray) -> float:
@@ -123,7 +124,7 @@ def _far_side(town: TownMap, lane: int, stop_mid: np.ndarray) -> float:
 
 
 def _vehicle_rows(x, y, yaw, length, width, kind, colour, lights_on=False, with_lights=True):
-    """Boxes (world frame, ``_BOX_COLUMNS`` plus emissive) of one vehicle; Python twin of
+    """Boxes (world frame, the columns of ``TownProps.boxes``) of one vehicle; Python twin of
     the compiled ``_vehicle_parts`` for parked cars (static, built once)."""
     out = []
     c, s = math.cos(yaw), math.sin(yaw)
@@ -176,7 +177,8 @@ def _part_colour(mode, colour, lights_on):
 
 # per-frame box record (ego frame): x, y, z0, z1, cos, sin, half length, half width,
 # r, g, b, emissive, bit mask of the cameras that may see it
-_BOX_WIDTH = 13
+BOX_WIDTH = 13
+"""Columns of a per-frame box record (``collect_boxes``)."""
 MIN_PIXELS = 0.6
 """Boxes whose bounding sphere would span fewer pixels than this are not drawn."""
 LOD_PIXELS = 12.0
@@ -583,16 +585,6 @@ def _draw_boxes(image, zbuf, width, height, boxes, count, camera_bit, rot, trans
 _EGO_RGB = np.array([232.0, 232.0, 236.0])
 _SKIN = np.asarray(_SKIN_RGB, np.float64)
 _LAMP_OFF = np.asarray(_LAMP_OFF_RGB, np.float64)
-
-TownProps = _TownProps
-BOX_WIDTH = _BOX_WIDTH
-"""Columns of a per-frame box record (``collect_boxes``)."""
-
-
-def town_props(town: TownMap) -> TownProps:
-    """The static boxes and lamps of ``town`` (built once per town and process)."""
-    return _town_props(town)
-
 
 def box_capacity(props: TownProps, snap: Snapshot) -> int:
     """Rows of a box table large enough for every box of ``snap`` (``collect_boxes``)."""
