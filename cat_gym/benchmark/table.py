@@ -244,17 +244,26 @@ def load_results(path: str | Path) -> dict[str, Any]:
     return results
 
 
+def _check_format(fmt: str) -> None:
+    if fmt not in TABLE_FORMATS:
+        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+
+
+def _row_names(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None) -> list[str]:
+    """The Method of each row: its label, or its result's ``"agent"``; ValueError for a label count that differs from the
+    number of results."""
+    if labels is not None and len(labels) != len(results):
+        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
+    return [str(labels[i]) if labels is not None else str(result["agent"]) for i, result in enumerate(results)]
+
+
 def _rows(results: Sequence[Mapping[str, Any]], labels: Sequence[str] | None, open_loop: bool = False) -> list[tuple[str, dict[str, Any]]]:
     """(Method label, recomputed summary) of each results dict, in order: from its route
     records, or from its per-log records for open-loop results."""
-    if labels is not None and len(labels) != len(results):
-        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
-    rows = []
     for index, result in enumerate(results):
         _check_results(result, f"results[{index}]")
-        label = str(labels[index]) if labels is not None else str(result["agent"])
-        rows.append((label, summarize_open_loop(result["logs"]) if open_loop else summarize(result["routes"])))
-    return rows
+    return [(label, summarize_open_loop(result["logs"]) if open_loop else summarize(result["routes"]))
+            for label, result in zip(_row_names(results, labels), results)]
 
 
 def _open_loop_table(rows: list[tuple[str, dict[str, Any]]], fmt: str) -> str:
@@ -367,8 +376,7 @@ def make_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", labe
         number of results, a malformed results dict, or closed-loop and open-loop
         results together.
     """
-    if fmt not in TABLE_FORMATS:
-        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    _check_format(fmt)
     open_loop = [is_open_loop(result) for result in results]
     if any(open_loop):
         if not all(open_loop):
@@ -435,13 +443,10 @@ def paired_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown", la
         ValueError: for fewer than two results, an unknown format, a label count that
         differs from the number of results, or results that cannot be paired.
     """
-    if fmt not in TABLE_FORMATS:
-        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
+    _check_format(fmt)
     if len(results) < 2:
         raise ValueError("a paired table needs at least two results: the first is the baseline")
-    if labels is not None and len(labels) != len(results):
-        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
-    names = [str(labels[i]) if labels is not None else str(result["agent"]) for i, result in enumerate(results)]
+    names = _row_names(results, labels)
     diffs = [paired_differences(results[0], result) for result in results[1:]]
     reps = sorted({rep for diff in diffs for rep in diff["repetitions"]})
     columns = [*(f"rep {rep}" for rep in reps), "all"]
@@ -520,11 +525,8 @@ def collision_table(results: Sequence[Mapping[str, Any]], fmt: str = "markdown",
     Raises:
         ValueError: for an unknown format or a label count that differs from the number of results.
     """
-    if fmt not in TABLE_FORMATS:
-        raise ValueError(f"unknown table format {fmt!r}; expected one of {TABLE_FORMATS}")
-    if labels is not None and len(labels) != len(results):
-        raise ValueError(f"got {len(labels)} label(s) for {len(results)} results")
-    names = [str(labels[i]) if labels is not None else str(result["agent"]) for i, result in enumerate(results)]
+    _check_format(fmt)
+    names = _row_names(results, labels)
     summaries = [collision_summary(result) for result in results]
     gap = f"{REPEAT_GAP_S:g}"
     if fmt == "csv":
