@@ -265,8 +265,11 @@ def test_turning_ticks_are_repeated(logs):
         TeacherTrainConfig(turn_repeat=0).resolved()
 
 
-def test_training_command_repeats_the_settings_that_differ():
+def test_training_command_repeats_the_settings_that_differ(monkeypatch):
+    from cat_gym.training import config
     from cat_gym.training.teacher import train_command
+
+    monkeypatch.setattr(config, "native_bf16", lambda: True)  # the preset's bf16 as it is, on any CPU
 
     plain = train_command(TeacherTrainConfig(data="d", out="o", val_data="v"))
     assert plain == "cat-gym train teacher --data d --preset cpu --bev-channels full --out o --val-data v"
@@ -741,3 +744,21 @@ def test_the_shipped_basic_teacher_loads_and_drives_quick_routes_above_its_floor
     results = evaluate(EvalConfig(agent="teacher", checkpoint=str(path), suite="quick", routes=[1, 2], out=str(tmp_path / "ev")), progress=False)
     assert [r["status"] for r in results["routes"]] == ["completed", "completed"]
     assert results["summary"]["ds_mean"] >= 80.0, results["summary"]
+
+
+def test_a_presets_bf16_becomes_fp32_on_a_cpu_without_native_bf16(monkeypatch):
+    """precision None takes the preset's bf16 only where the CPU has bf16 arithmetic; an explicit bf16 stays; the recorded
+    command names fp32 where the preset says bf16, so it means the same on either machine."""
+    from cat_gym.training import config
+    from cat_gym.training.teacher import TeacherTrainConfig, train_command
+
+    assert TeacherTrainConfig.SCHEDULE_PRESETS["cpu"]["precision"] == "bf16"
+    monkeypatch.setattr(config, "native_bf16", lambda: False)
+    emulated = TeacherTrainConfig(data="d", out="o").resolved()
+    assert emulated.precision == "fp32"
+    assert TeacherTrainConfig(data="d", out="o", precision="bf16").resolved().precision == "bf16"
+    assert "--precision fp32" in train_command(emulated)
+    monkeypatch.setattr(config, "native_bf16", lambda: True)
+    native = TeacherTrainConfig(data="d", out="o").resolved()
+    assert native.precision == "bf16" and "--precision" not in train_command(native)
+    assert "--precision fp32" in train_command(TeacherTrainConfig(data="d", out="o", precision="fp32").resolved())

@@ -124,8 +124,10 @@ def command_line(prefix: str, cfg: Any, reference: Any, always: Iterable[str] = 
 
 def train_command_line(kind: str, cfg: Any, always: Iterable[str] = ("data", "preset", "out", "val_data")) -> str:
     """The ``cat-gym train KIND`` command line of a resolved config: the ``always`` flags and a flag for every other
-    setting that differs from the defaults of ``cfg``'s class at its preset."""
-    reference = type(cfg)(preset=cfg.preset).resolved()
+    setting that differs from the defaults of ``cfg``'s class at its preset (the preset's own precision, whatever this
+    CPU would take for it, so that the command means the same on another machine)."""
+    preset_values = {k: v for k, v in type(cfg).SCHEDULE_PRESETS.get(cfg.preset, {}).items() if k == "precision"}
+    reference = type(cfg)(preset=cfg.preset, **preset_values).resolved()
     return command_line(f"cat-gym train {kind}", dataclasses.replace(cfg, fresh=False), reference, always=always)
 
 
@@ -155,6 +157,18 @@ def trainer_parts(kind: str) -> tuple[type, Any, type | None]:
 
 
 PRECISIONS = ("fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """Whether this CPU has bfloat16 arithmetic (AVX512-BF16 or AMX); without it torch emulates bf16 autocast, about
+    5 times slower than fp32 (README, Benchmarks)."""
+    import torch
+
+    caps = getattr(torch.cpu, "get_capabilities", None)
+    if caps is not None:
+        found = caps()
+        return bool(found.get("avx512_bf16") or found.get("amx_bf16"))
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
 def check_int(key: str, value: Any, minimum: int = 1) -> None:
@@ -246,8 +260,8 @@ class TrainConfig(PresetConfig):
     threads: int | None = None
     """Torch threads of the training process (None: the preset's; 0: torch's default)."""
     precision: str | None = None
-    """Arithmetic of the forward pass (None: the preset's): fp32, or bf16 (CPU autocast: matrix products and convolutions in
-    bfloat16; the losses in fp32)."""
+    """Arithmetic of the forward pass: fp32, or bf16 (CPU autocast: matrix products and convolutions in bfloat16; the
+    losses in fp32). None: the preset's, except that a preset's bf16 becomes fp32 on a CPU without native bf16."""
     seed: int = 0
     """Seed of the model's initialisation, the split, the sampling and the augmentations."""
     init: str | None = None
@@ -262,6 +276,14 @@ class TrainConfig(PresetConfig):
     """Per size preset, the values of the fields left None (each agent's config sets its own)."""
     RUN_ONLY: ClassVar[tuple[str, ...]] = ("data", "out", "val_data", "epochs", "workers", "threads", "log_every", "fresh")
     """Fields a resumed run may change: where things are, how long, how fast (data identity is checked by its hash)."""
+
+    def resolved(self):
+        """``PresetConfig.resolved``, with a preset's bf16 (precision left None) taken as fp32 where ``native_bf16`` is
+        false: emulated bf16 would train about 5 times slower there."""
+        cfg = super().resolved()
+        if self.precision is None and cfg.precision == "bf16" and not native_bf16():
+            cfg = dataclasses.replace(cfg, precision="fp32")
+        return cfg
 
     def check(self) -> None:
         """Raise ValueError naming the first invalid setting (called on a resolved config)."""
