@@ -15,6 +15,7 @@ from cat_gym.benchmark.open_loop import (
     displacement_errors,
     evaluate_open_loop,
     lateral_gain,
+    recovery_gain,
     stop_summary,
     trajectory_boxes,
     trajectory_collides,
@@ -595,6 +596,10 @@ def test_turn_lateral_gain_of_hand_made_offsets():
     assert turns["left"]["lateral_gain"] == pytest.approx(1.0) and turns["right"]["lateral_gain"] == pytest.approx(0.5)
     assert turns["all"]["lateral_gain"] == pytest.approx((25 + 16 + 18 + 8) / (25 + 36 + 16 + 16))
     assert turn_summary(logged, logged, min_lateral_m=10.0)["all"] == {"samples": 0, "lateral_gain": None}
+    # straight on: the one sample under STRAIGHT_LATERAL_M (0.5 m) sideways is 0.2 m off, 0.3 m to the left
+    near = np.array([0.2, 3.0, -0.7])
+    assert turn_summary(np.array([0.5, 3.0, -0.2]), near)["straight"] == {"samples": 1, "bias_m": pytest.approx(0.3)}
+    assert turn_summary(logged, logged)["straight"] == {"samples": 0, "bias_m": None}
 
 
 def test_collisions_of_hand_made_trajectories():
@@ -658,6 +663,17 @@ class OracleStopper(OracleAgent):
         return brake_prob > 0.5
 
 
+def test_recovery_gain_of_hand_made_plans():
+    label = np.array([-1.0, -1.0, -0.8])  # led back from 1 m to the left
+    centred_label = np.array([0.0, 0.1, -0.1])
+    assert recovery_gain(label, centred_label, label, centred_label) == pytest.approx(1.0)
+    lean = np.full(3, 0.3)  # a plan that leans 0.3 m left and turns back half as far as the label
+    half = lean + 0.5 * (label - centred_label)
+    assert recovery_gain(half, lean, label, centred_label) == pytest.approx(0.5)
+    assert recovery_gain(lean, lean, label, centred_label) == pytest.approx(0.0)
+    assert recovery_gain(np.array([]), np.array([]), np.array([]), np.array([])) is None
+
+
 def test_stop_summary_counts_the_stops_the_agent_shares_and_adds():
     agent = np.array([1, 0, 0, 1, 1, 0], bool)
     expert = np.array([1, 1, 0, 0, 1, 1], bool)
@@ -696,6 +712,14 @@ def test_open_loop_results_of_a_perfect_predictor_feed_the_table(logs, tmp_path)
     assert shifted["ade_m"] == pytest.approx(1.5, abs=1e-5) and shifted["fde_m"] == pytest.approx(1.5, abs=1e-5)
     assert shifted["expert_collision_rate"] == summary["expert_collision_rate"]
     assert results["stops"] is None  # no predict / would_brake
+    # from a pose displaced 1 m to either side, the logged future led back is the prediction: all the way back
+    recovery = results["recovery"]
+    assert sum(recovery[band]["samples"] for band in ("slow", "fast")) > 10
+    for band in ("slow", "fast"):
+        if recovery[band]["samples"]:
+            for side, sign in (("from_left", -1.0), ("from_right", 1.0)):
+                assert recovery[band][side]["recovery_gain"] == pytest.approx(1.0, abs=1e-5)
+                assert recovery[band][side]["predicted_y_m"] == pytest.approx(sign * 1.0, abs=0.5)
     stops = evaluate_open_loop(OpenLoopConfig(agent="test_teacher:OracleStopper", data=str(logs), out=str(tmp_path / "stopper"), stride=10,
                                               workers=0), progress=False)["stops"]
     assert stops["standing"]["samples"] + stops["moving"]["samples"] == results["num_samples"]

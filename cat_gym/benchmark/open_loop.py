@@ -22,7 +22,7 @@ Means are over samples (every ``stride``-th usable tick of every log, usable = i
     {"agent", "mode": "open_loop", "data", "checkpoint", "stride", "num_logs", "num_samples",
      "summary": {"samples", "ade_m", "fde_m", "collision_rate", "expert_collision_rate"},
      "per_command": {command name: the same keys}, "turns": turn_summary(...), "stops": stop_summary(...),
-     "logs": [{"file", the same keys}], "command"}
+     "recovery": recovery_summary(...), "logs": [{"file", the same keys}], "command"}
 
 with rates in [0, 1]; ``cat-gym table`` reads it (columns ADE, FDE, Collision).
 ``turns`` says whether the plans bend as much as the expert's paths where those bend
@@ -31,6 +31,8 @@ logged one over the samples turning more than 3 m, 1 when they bend alike).
 ``stops`` says whether the agent would stop where the expert stops (``stop_summary``), for an
 agent with ``predict(batch)`` and ``would_brake(waypoints, brake_prob)`` (a learned waypoint agent:
 its brake classifier and its controller's brake step), None for another.
+``recovery`` says whether the plans lead back from a pose displaced 1 m to either side on straight
+road (``recovery_summary``), where a drifting closed-loop drive finds itself.
 An agent is evaluated open loop when it has ``predict_waypoints(batch) -> (B, 10, 2)``
 and ``dataset_settings()`` (the ``SceneLogDataset`` arguments of its observation).
 """
@@ -40,7 +42,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +67,8 @@ HEADING_MIN_STEP_M = 0.05
 """Below this step between waypoints the ego box keeps its previous heading."""
 TURN_LATERAL_M = 3.0
 """A sample is a turn when its logged last waypoint lies more than this sideways (``turns`` of the results)."""
+STRAIGHT_LATERAL_M = 0.5
+"""A sample runs straight on when its logged last waypoint lies less than this sideways (``turns["straight"]``)."""
 
 
 def lateral_gain(pred_y: np.ndarray, target_y: np.ndarray) -> float:
@@ -78,17 +82,86 @@ def lateral_gain(pred_y: np.ndarray, target_y: np.ndarray) -> float:
 def turn_summary(pred_y: np.ndarray, target_y: np.ndarray, min_lateral_m: float = TURN_LATERAL_M) -> dict[str, Any]:
     """How far the plans bend in the turns: over the samples whose logged last waypoint lies more
     than ``min_lateral_m`` sideways, their count and ``lateral_gain`` of the last waypoints' y
-    (ego frame, left positive), over all of them and over the left and right ones."""
+    (ego frame, left positive), over all of them and over the left and right ones; and ``straight``: over the samples
+    whose logged last waypoint lies less than ``STRAIGHT_LATERAL_M`` sideways, their count and ``bias_m``, the mean of
+    predicted minus logged y there (positive: the plans lean left where the path runs straight on)."""
     pred_y, target_y = np.asarray(pred_y, np.float64), np.asarray(target_y, np.float64)
     out: dict[str, Any] = {"min_lateral_m": min_lateral_m}
     for name, mask in (("all", np.abs(target_y) > min_lateral_m), ("left", target_y > min_lateral_m), ("right", target_y < -min_lateral_m)):
         gain = lateral_gain(pred_y[mask], target_y[mask])
         out[name] = {"samples": int(mask.sum()), "lateral_gain": None if math.isnan(gain) else gain}
+    straight = np.abs(target_y) < STRAIGHT_LATERAL_M
+    out["straight"] = {"samples": int(straight.sum()),
+                       "bias_m": float(np.mean(pred_y[straight] - target_y[straight])) if straight.any() else None}
     return out
 
 
 STANDING_MPS = 0.5
 """A sample stands below this logged speed (``stops`` of the results), else it moves."""
+RECOVERY_OFFSET_M = 1.0
+"""``recovery`` of the results: the ego is displaced this far to each side."""
+RECOVERY_SPEED_BANDS = {"slow": (STANDING_MPS, 3.0), "fast": (3.0, math.inf)}
+"""``recovery``'s speed bands (m/s, logged speed)."""
+RECOVERY_SAMPLES = 256
+"""At most this many samples per speed band in ``recovery`` (evenly spaced over the evaluated ones)."""
+
+
+def recovery_gain(displaced: np.ndarray, centred: np.ndarray, displaced_label: np.ndarray, centred_label: np.ndarray) -> float | None:
+    """How much of the way back a plan leads from a displaced pose: the mean change of the plans' last-waypoint
+    sideways offset from the undisplaced to the displaced pose, over the labels' mean change (1: as far back as the
+    label, 0: no turn back; None when empty or the labels do not change)."""
+    displaced, centred, displaced_label, centred_label = (np.asarray(a, np.float64) for a in (displaced, centred, displaced_label, centred_label))
+    if not displaced.size or float(np.mean(displaced_label - centred_label)) == 0.0:
+        return None
+    return float(np.mean(displaced - centred) / np.mean(displaced_label - centred_label))
+
+
+def recovery_summary(predict: Callable[[dict[str, torch.Tensor]], np.ndarray], dataset: SceneLogDataset, positions: Sequence[int],
+                     offset_m: float = RECOVERY_OFFSET_M, max_samples: int = RECOVERY_SAMPLES, batch_size: int = 64) -> dict[str, Any]:
+    """Whether the plans lead back to the logged path from a pose displaced sideways, a drift a closed-loop drive
+    meets and the expert's logs never show. Over the samples of ``positions`` that move straight on (logged speed in a
+    ``RECOVERY_SPEED_BANDS`` band, last waypoint less than ``STRAIGHT_LATERAL_M`` sideways; up to ``max_samples`` per
+    band, evenly spaced), each is rendered as logged and displaced ``offset_m`` to the left and to the right
+    (``SceneLogDataset.sample(pose_offset=...)``, labels leading back by the last waypoint); per band: ``samples``,
+    ``lean_m`` (the undisplaced plans' mean last-waypoint y, left positive) and, per side, ``recovery_gain``
+    (``recovery_gain``: 1 as far back as the labels) and ``predicted_y_m`` (the displaced plans' mean last-waypoint y;
+    the labels' is about -+offset_m)."""
+    from torch.utils.data import default_collate
+
+    bands: dict[str, list[tuple[int, int]]] = {name: [] for name in RECOVERY_SPEED_BANDS}
+    for position in positions:
+        log_index, t = dataset.locate(int(position))
+        log = dataset.log(log_index)
+        if abs(float(log.waypoints(t)[-1, 1])) >= STRAIGHT_LATERAL_M:
+            continue
+        speed = float(log.speed(t)[0])
+        for name, (low, high) in RECOVERY_SPEED_BANDS.items():
+            if low <= speed < high:
+                bands[name].append((log_index, t))
+
+    def last_y(samples: list[tuple[int, int]], lateral: float) -> tuple[np.ndarray, np.ndarray]:
+        pred, label = [], []
+        for start in range(0, len(samples), batch_size):
+            items = [dataset.to_tensors(dataset.sample(li, t, pose_offset=(lateral, 0.0) if lateral else None))
+                     for li, t in samples[start:start + batch_size]]
+            batch = default_collate(items)
+            pred.append(np.asarray(predict(batch), np.float64)[:, -1, 1])
+            label.append(batch["waypoints"].numpy()[:, -1, 1])
+        return np.concatenate(pred), np.concatenate(label)
+
+    out: dict[str, Any] = {"offset_m": offset_m, "max_samples": max_samples}
+    for name, samples in bands.items():
+        if len(samples) > max_samples:
+            samples = [samples[i] for i in np.linspace(0, len(samples) - 1, max_samples).round().astype(int)]
+        band: dict[str, Any] = {"speed_mps": list(RECOVERY_SPEED_BANDS[name]), "samples": len(samples)}
+        if samples:
+            centred, centred_label = last_y(samples, 0.0)
+            band["lean_m"] = float(centred.mean())
+            for side, lateral in (("from_left", offset_m), ("from_right", -offset_m)):
+                pred, label = last_y(samples, lateral)
+                band[side] = {"recovery_gain": recovery_gain(pred, centred, label, centred_label), "predicted_y_m": float(pred.mean())}
+        out[name] = band
+    return out
 
 
 def stop_summary(agent_brakes: np.ndarray, expert_stops: np.ndarray, speed_mps: np.ndarray) -> dict[str, Any]:
@@ -295,6 +368,7 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
                     row[k] += v
         bar.update(len(batch["index"]))
     bar.close()
+    recovery = recovery_summary(agent.predict_waypoints, dataset, indices, batch_size=cfg.batch_size)
     dataset.close()
 
     def means(row: dict[str, float]) -> dict[str, Any]:
@@ -309,7 +383,8 @@ def evaluate_open_loop(cfg: OpenLoopConfig, progress: bool = True) -> dict[str, 
                "num_logs": len(logs), "num_samples": len(indices), "summary": summarize_open_loop(logs),
                "per_command": {COMMAND_NAMES[c]: means(per_command[c]) for c in sorted(per_command)},
                "turns": turn_summary(np.concatenate([p for p, _ in last_y]), np.concatenate([t for _, t in last_y])),
-               "stops": stop_summary(*(np.concatenate(column) for column in zip(*stops))) if stops else None, "logs": logs,
+               "stops": stop_summary(*(np.concatenate(column) for column in zip(*stops))) if stops else None,
+               "recovery": recovery, "logs": logs,
                "wall_s": round(time.perf_counter() - t0, 1), "command": command,
                "provenance": run_provenance(command, getattr(agent, "checkpoint", None))}
     out = Path(cfg.out)
