@@ -20,6 +20,11 @@ said ``vehicle_beside`` at least once in them.
 Traces that log standstills (10 s or more) add where the time went:
 ``stood s`` the seconds stood in them, ``stood s: <reason>`` the part under each of the
 agent's guard reasons (``none``: without one), and ``stops of 60 s or more`` their count.
+
+Where the ego drove across its lane: ``mean lateral m: before vehicle collisions``, the
+mean offset from the route (left positive) at the first traced tick of each vehicle
+collision (the trace's seconds before it), and ``mean lateral m: at standstills``, where
+each standstill began. A lane-centred driver keeps both near 0.
 """
 
 from __future__ import annotations
@@ -31,8 +36,9 @@ from pathlib import Path
 
 
 def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counter:
-    """The counts of one trace file (only the given repetitions, if any)."""
+    """The counts of one trace file (only the given repetitions, if any), and its mean lateral offsets."""
     counts: collections.Counter = collections.Counter()
+    offsets: dict[str, list[float]] = {"before vehicle collisions": [], "at standstills": []}
     with open(path) as lines:
         for line in lines:
             entry = json.loads(line)
@@ -40,6 +46,8 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 continue
             if "stop" in entry:
                 stop = entry["stop"]
+                if "lateral_m" in stop:
+                    offsets["at standstills"].append(float(stop["lateral_m"]))
                 counts["stood s"] += round(float(stop["duration_s"]))
                 for reason, seconds in stop["guard_s"].items():
                     counts[f"stood s: {reason}"] += round(float(seconds))
@@ -50,6 +58,8 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
             if kind != "vehicle":
                 continue
             actor, history = entry.get("actor") or {}, entry["history"]
+            if history and "lateral_m" in history[0]:
+                offsets["before vehicle collisions"].append(float(history[0]["lateral_m"]))
             relative = (float(actor.get("heading_deg", 0.0)) + 180.0) % 360.0 - 180.0
             speeds = [tick["speed"] for tick in history]
             if abs(relative) < 45.0 and abs(float(actor.get("y_m", 0.0))) > 1.4:
@@ -65,6 +75,9 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 counts["vehicle: creeping"] += 1
             if any(tick.get("guard") == "vehicle_beside" for tick in history):
                 counts["vehicle: beside brake"] += 1
+    for where, values in offsets.items():
+        if values:
+            counts[f"mean lateral m: {where}"] = round(sum(values) / len(values), 2)
     return counts
 
 
