@@ -15,7 +15,10 @@ the ego's) are sorted into:
 
 ``creeping``: the ego never drove faster than 1.6 m/s in the traced seconds (the creep
 rule's 1 m/s, and the first metres after a stop); ``beside brake``: the teacher's guard
-said ``vehicle_beside`` at least once in them.
+said ``vehicle_beside`` at least once in them; ``the other stood``: the other vehicle moved
+slower than ``STOP_MPS``; ``the other waited for the ego``: the traffic gave it the reason
+``obstacle`` (an ego in its way). ``red_light: after a standstill``: the ego stood (under
+``STOP_MPS``) in the traced seconds before it crossed.
 
 Traces that log standstills (10 s or more) add where the time went:
 ``stood s`` the seconds stood in them, ``stood s: <reason>`` the part under each of the
@@ -33,6 +36,9 @@ import argparse
 import collections
 import json
 from pathlib import Path
+
+STOP_MPS = 0.5
+"""Slower than this (m/s), a vehicle stands."""
 
 
 def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counter:
@@ -55,6 +61,8 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 continue
             kind = entry["infraction"]["kind"]
             counts[kind] += 1
+            if kind == "red_light" and entry["history"] and min(tick["speed"] for tick in entry["history"]) < STOP_MPS:
+                counts["red_light: after a standstill"] += 1
             if kind != "vehicle":
                 continue
             actor, history = entry.get("actor") or {}, entry["history"]
@@ -73,6 +81,10 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 counts["vehicle: same way, ahead or behind"] += 1
             if max(speeds) < 1.6:
                 counts["vehicle: creeping"] += 1
+            if float(actor.get("speed", 1.0)) < STOP_MPS:
+                counts["vehicle: the other stood"] += 1
+            if actor.get("why") == "obstacle":
+                counts["vehicle: the other waited for the ego"] += 1
             if any(tick.get("guard") == "vehicle_beside" for tick in history):
                 counts["vehicle: beside brake"] += 1
     for where, values in offsets.items():
