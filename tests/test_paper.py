@@ -26,21 +26,32 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
     assert paper.run_paper(argparse.Namespace(table="table1", dry_run=True, out=str(folders / "out"))) == 0
     text = capsys.readouterr().out
     assert "15 rows, 1 done" in text
-    assert "cat-gym train rl --out" in text and "cat-gym train teacher --data data/train" in text and "--bev-channels forecast" in text
-    # the basic teacher's row is the shipped basic teacher, which the LBC-like row distils: evaluated, not trained again
-    assert "--bev-channels basic" not in text and "--checkpoint policies/checkpoints/teacher_cpu_basic.pt" in text
+    assert "cat-gym train rl --out" in text
+    # the teacher rows evaluate the shipped teachers (the basic one is what the LBC-like row distils): none is trained again
+    assert "cat-gym train teacher" not in text
+    for channels in ("basic", "history", "forecast"):
+        assert f"--checkpoint policies/checkpoints/teacher_cpu_{channels}.pt" in text
     assert "cat-gym evaluate --agent teacher --suite longest6 --repetitions 3" in text
     assert "waits for" not in text  # every trainer of table 1 is built
     # the TCP-like, BC and LBC-like rows drive their shipped checkpoints
     for kind in ("tcp", "bc", "lbc"):
         assert f"cat-gym train {kind} " not in text and f"--checkpoint policies/checkpoints/{kind}_cpu.pt" in text
-    # each student row trains with its ablation; the rows without safety hints distil the history teacher, trained once before them
+    # each student row trains with its ablation; the rows without safety hints distil the shipped history teacher
     assert "cat-gym train student --data data/train --val-data data/val --preset cpu --ablation no_alignment_no_coaching_no_fd" in text
-    assert text.count("--bev-channels history --out") == 1 and text.count("--teacher ") == 2
-    assert text.index("--bev-channels history --out") < text.index("--ablation no_coaching_no_fd_no_sh")
+    assert text.count("--teacher policies/checkpoints/teacher_cpu_history.pt") == 2 and text.count("--teacher ") == 2
     assert not (folders / "out").exists() and not (folders / "runs").exists()
     with pytest.raises(ValueError, match="unknown table"):
         paper.plan("table4")
+
+
+def test_a_student_row_whose_teacher_is_not_shipped_trains_it_first(folders, monkeypatch):
+    monkeypatch.setattr(paper, "SHIPPED_TEACHERS", ("basic",))
+    row = paper._student("cat_no_coaching_no_sh", "CaT w/o coaching, safety hints", 49.69)
+    commands = [step.command for step in paper.row_steps(row)]
+    teacher = next(i for i, c in enumerate(commands) if c.startswith("cat-gym train teacher") and "--bev-channels history" in c)
+    student = next(i for i, c in enumerate(commands) if c.startswith("cat-gym train student"))
+    assert teacher < student and f"--teacher {folders / 'runs' / 'teacher_history' / 'best.pt'}" in commands[student]
+    assert paper._student("cat", "CaT", 58.36).teacher is None  # the full teacher is the student's default
 
 
 def test_a_table_runs_its_missing_rows_once_then_writes_three_formats(folders, monkeypatch, capsys):

@@ -757,9 +757,9 @@ def test_the_shipped_checkpoint_loads_and_drives_quick_routes_above_its_floor(tm
     assert results["provenance"]["checkpoint"] == "teacher_cpu_full.pt"
 
 
-SHIPPED_PRESET_FLOORS = {"history": ([2, 3], 60.0)}
+SHIPPED_PRESET_FLOORS = {"history": ([2, 3], 60.0), "forecast": ([2, 3], 80.0)}
 """Per shipped BEV-preset teacher (results/teacher_cpu_CHANNELS.md): quick routes it completes, and the DS floor of their
-mean (history: 60.0 and 97.2 when shipped; 36.0 and 50.0 on routes 0 and 1)."""
+mean (history: 60.0 and 97.2 when shipped, 36.0 and 50.0 on routes 0 and 1; forecast: 100 and 100, 50.0 and 17.5)."""
 
 
 @pytest.mark.parametrize("channels", sorted(SHIPPED_PRESET_FLOORS))

@@ -78,31 +78,37 @@ class Row:
         return CANONICAL / f"{self.name}_{'open_loop' if self.open_loop else SUITE}.json"
 
 
+SHIPPED_TEACHERS = ("basic", "history", "forecast")
+"""BEV presets whose ``cpu`` teacher is shipped as ``policies/checkpoints/teacher_cpu_CHANNELS.pt`` (each made by this row's
+training command, ``results/teacher_cpu_CHANNELS.md``): their rows evaluate it rather than train it again. The ``full``
+teacher is the agent's default checkpoint."""
+
+
 def _teacher(channels: str, paper: float | None = None) -> Row:
-    checkpoint = f"{RUNS}/teacher_{channels}/best.pt"
+    label = f"Teacher ({channels} BEV)"
+    if channels == "full":  # the agent's default checkpoint, the shipped full teacher, is this row's
+        return Row(f"teacher_{channels}", label, paper, "teacher")
+    if channels in SHIPPED_TEACHERS:
+        return Row(f"teacher_{channels}", label, paper, "teacher", f"policies/checkpoints/teacher_cpu_{channels}.pt")
     train = ("teacher", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--bev-channels", channels,
              "--out", f"{RUNS}/teacher_{channels}")
-    if channels == "full":  # the shipped checkpoint is this row's
-        return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher")
-    if channels == "basic":  # so is the shipped basic teacher's (the LBC-like row distils it)
-        return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher", "policies/checkpoints/teacher_cpu_basic.pt")
-    return Row(f"teacher_{channels}", f"Teacher ({channels} BEV)", paper, "teacher", checkpoint, train)
+    return Row(f"teacher_{channels}", label, paper, "teacher", f"{RUNS}/teacher_{channels}/best.pt", train)
 
 
 def _student(name: str, label: str, paper: float | None, open_loop: bool = False) -> Row:
     """Row ``cat_NAME`` (or ``cat``): a student trained with ``--ablation NAME`` and driven as agent ``cat``; the rows without
-    safety hints distil the ``history`` teacher, trained first."""
+    safety hints distil the ``history`` teacher (its shipped checkpoint, or trained first where it is not shipped)."""
     from cat_gym.training.student import ABLATIONS
 
     ablation = "cat" if name == "cat" else name.removeprefix("cat_")
     if ablation not in ABLATIONS:
         raise ValueError(f"row {name}: no student ablation {ablation!r}")
     train = ("student", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--ablation", ablation, "--out", f"{RUNS}/{name}")
-    teacher = ABLATIONS[ablation].get("teacher_bev")
+    teacher = None if ABLATIONS[ablation].get("teacher_bev") is None else _teacher(ABLATIONS[ablation]["teacher_bev"])
     if teacher is not None:
-        train += ("--teacher", f"{RUNS}/teacher_{teacher}/best.pt")
+        train += ("--teacher", teacher.checkpoint)
     return Row(name, label, paper, "cat", f"{RUNS}/{name}/best.pt", train, open_loop=open_loop,
-               teacher=None if teacher is None else _teacher(teacher))
+               teacher=None if teacher is None or not teacher.train else teacher)
 
 
 STUDENT_ROWS = {
