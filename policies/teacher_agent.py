@@ -32,8 +32,9 @@ from policies.controller import WaypointController
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "teacher_cpu_full.pt"
 """The teacher shipped with the project (``cat-gym train teacher --preset cpu --bev-channels full``, its ``best.pt``)."""
-SHIPPED_TEACHERS = {"full": SHIPPED_CHECKPOINT, "basic": SHIPPED_CHECKPOINT.parent / "teacher_cpu_basic.pt"}
-"""The shipped teacher of each BEV channel set that has one (``basic``: results/teacher_cpu_basic.md)."""
+SHIPPED_TEACHERS = {"full": SHIPPED_CHECKPOINT, **{channels: SHIPPED_CHECKPOINT.parent / f"teacher_cpu_{channels}.pt"
+                                                    for channels in ("basic", "history", "forecast")}}
+"""The shipped teacher of each BEV channel set (results/teacher_cpu_CHANNELS.md)."""
 
 
 def checkpoint_path(checkpoint: str | os.PathLike | None, shipped: Path, name: str, train_hint: str) -> Path:

@@ -45,7 +45,7 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
 
 
 def test_a_student_row_whose_teacher_is_not_shipped_trains_it_first(folders, monkeypatch):
-    monkeypatch.setattr(paper, "SHIPPED_TEACHERS", ("basic",))
+    monkeypatch.setattr(paper, "SHIPPED_TEACHERS", {"basic": paper.SHIPPED_TEACHERS["basic"]})
     row = paper._student("cat_no_coaching_no_sh", "CaT w/o coaching, safety hints", 49.69)
     commands = [step.command for step in paper.row_steps(row)]
     teacher = next(i for i, c in enumerate(commands) if c.startswith("cat-gym train teacher") and "--bev-channels history" in c)

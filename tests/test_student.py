@@ -358,6 +358,21 @@ def test_the_shipped_teacher_is_the_default_teacher():
     assert F.cross_entropy(torch.zeros(1, len(SEG_CLASSES), 24, 24), seg).item() == pytest.approx(np.log(len(SEG_CLASSES)))
 
 
+def test_the_rows_without_safety_hints_distil_the_shipped_history_teacher_and_record_their_precision(monkeypatch):
+    from cat_gym.training import config
+    from cat_gym.training.student import teacher_path, train_command
+    from policies.teacher_agent import SHIPPED_TEACHERS, shipped_teacher
+
+    assert teacher_path(StudentTrainConfig(ablation="no_coaching_no_sh")) == str(SHIPPED_TEACHERS["history"])
+    assert SHIPPED_TEACHERS["history"].is_file() and SHIPPED_TEACHERS["forecast"].is_file()
+    with pytest.raises(ValueError, match="no shipped teacher"):
+        shipped_teacher("huge")
+    monkeypatch.setattr(config, "native_bf16", lambda: False)  # the preset's bf16 is taken as fp32, and said so
+    assert "--precision fp32" in train_command(StudentTrainConfig(data="d", out="o"))
+    monkeypatch.setattr(config, "native_bf16", lambda: True)
+    assert "--precision" not in train_command(StudentTrainConfig(data="d", out="o"))
+
+
 def test_the_feature_map_figure_draws_the_teacher_beside_each_student(trained, tmp_path):
     from cat_gym.benchmark.report import figure_feature_maps
 

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from cat_gym.benchmark.table import latex_escape, load_results, paired_differences
+from policies.teacher_agent import SHIPPED_TEACHERS
 
 CANONICAL = Path("results/canonical")
 RUNS = Path("runs/paper")
@@ -78,18 +79,12 @@ class Row:
         return CANONICAL / f"{self.name}_{'open_loop' if self.open_loop else SUITE}.json"
 
 
-SHIPPED_TEACHERS = ("basic", "history", "forecast")
-"""BEV presets whose ``cpu`` teacher is shipped as ``policies/checkpoints/teacher_cpu_CHANNELS.pt`` (each made by this row's
-training command, ``results/teacher_cpu_CHANNELS.md``): their rows evaluate it rather than train it again. The ``full``
-teacher is the agent's default checkpoint."""
-
-
 def _teacher(channels: str, paper: float | None = None) -> Row:
     label = f"Teacher ({channels} BEV)"
     if channels == "full":  # the agent's default checkpoint, the shipped full teacher, is this row's
         return Row(f"teacher_{channels}", label, paper, "teacher")
-    if channels in SHIPPED_TEACHERS:
-        return Row(f"teacher_{channels}", label, paper, "teacher", f"policies/checkpoints/teacher_cpu_{channels}.pt")
+    if channels in SHIPPED_TEACHERS:  # shipped (results/teacher_cpu_CHANNELS.md): evaluated, not trained again
+        return Row(f"teacher_{channels}", label, paper, "teacher", f"policies/checkpoints/{SHIPPED_TEACHERS[channels].name}")
     train = ("teacher", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--bev-channels", channels,
              "--out", f"{RUNS}/teacher_{channels}")
     return Row(f"teacher_{channels}", label, paper, "teacher", f"{RUNS}/teacher_{channels}/best.pt", train)

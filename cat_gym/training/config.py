@@ -122,12 +122,17 @@ def command_line(prefix: str, cfg: Any, reference: Any, always: Iterable[str] = 
     return " ".join(parts)
 
 
+def preset_reference(cls: type, preset: str, **fields: Any) -> Any:
+    """The resolved ``cls(preset=preset, **fields)`` a recorded command is written against: the preset's own precision,
+    whatever this CPU would take for it (``TrainConfig.resolved``), so that a command means the same on another machine."""
+    pinned = {k: v for k, v in cls.SCHEDULE_PRESETS.get(preset, {}).items() if k == "precision"}
+    return cls(preset=preset, **pinned, **fields).resolved()
+
+
 def train_command_line(kind: str, cfg: Any, always: Iterable[str] = ("data", "preset", "out", "val_data")) -> str:
     """The ``cat-gym train KIND`` command line of a resolved config: the ``always`` flags and a flag for every other
-    setting that differs from the defaults of ``cfg``'s class at its preset (the preset's own precision, whatever this
-    CPU would take for it, so that the command means the same on another machine)."""
-    preset_values = {k: v for k, v in type(cfg).SCHEDULE_PRESETS.get(cfg.preset, {}).items() if k == "precision"}
-    reference = type(cfg)(preset=cfg.preset, **preset_values).resolved()
+    setting that differs from the defaults of ``cfg``'s class at its preset (``preset_reference``)."""
+    reference = preset_reference(type(cfg), cfg.preset)
     return command_line(f"cat-gym train {kind}", dataclasses.replace(cfg, fresh=False), reference, always=always)
 
 

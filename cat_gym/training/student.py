@@ -35,7 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from cat_gym.training.config import command_line
+from cat_gym.training.config import command_line, preset_reference
 from cat_gym.training.teacher import SceneLogTrainConfig, brake_sums, finish_brake_metrics, split_logs, training_positions
 
 if TYPE_CHECKING:
@@ -158,16 +158,17 @@ class StudentTrainConfig(SceneLogTrainConfig):
 
 
 def train_command(cfg: StudentTrainConfig) -> str:
-    """The ``cat-gym train KIND`` command line of ``cfg``: a flag for every setting that differs from its row's."""
+    """The ``cat-gym train KIND`` command line of ``cfg``: a flag for every setting that differs from its row's
+    (``preset_reference``: the preset's own precision)."""
     cfg = cfg.resolved()
-    reference = type(cfg)(preset=cfg.preset, ablation=cfg.ablation).resolved()
+    reference = preset_reference(type(cfg), cfg.preset, ablation=cfg.ablation)
     return command_line(f"cat-gym train {cfg.KIND}", replace(cfg, fresh=False), reference,
                         always=("data", "preset", "teacher", "ablation", "out", "val_data"))
 
 
 def teacher_path(cfg: StudentTrainConfig) -> str:
     """The teacher checkpoint ``cfg`` distils: ``teacher``, or the shipped teacher of the row's BEV (``full`` unless the
-    row names ``teacher_bev``; only the ``full`` and ``basic`` teachers are shipped)."""
+    row names ``teacher_bev``; ``policies.teacher_agent.SHIPPED_TEACHERS``)."""
     from policies.teacher_agent import shipped_teacher
 
     if cfg.teacher is not None:
