@@ -276,8 +276,8 @@ def test_every_ablation_resolves_to_its_rows_settings():
     assert StudentTrainConfig(ablation="no_coaching", coaching="hard_mining").resolved().coaching == "hard_mining"  # a flag overrides
     with pytest.raises(ValueError, match="ablation"):
         StudentTrainConfig(ablation="no_wheels").resolved()
-    with pytest.raises(ValueError, match="history"):
-        StudentTask(StudentTrainConfig(ablation="no_coaching_no_sh"))  # the shipped teacher sees the full BEV
+    with pytest.raises(ValueError, match="history"):  # a row without safety hints refuses a teacher that has them
+        StudentTask(StudentTrainConfig(ablation="no_coaching_no_sh", teacher=str(TEACHER_CHECKPOINT)))
 
 
 @pytest.fixture(scope="module")

@@ -66,8 +66,8 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 }
 """The student rows of CaT's tables 1, 2, 3, 5 and 6 as settings (``cat``: the full method; the row
 ``cat_NAME`` of ``cat-gym paper`` is ablation ``NAME``). ``teacher_bev`` names the BEV channel set of
-the teacher the row needs (``history``: the teacher without safety hints, ``sh``); ``--teacher`` must
-then be a teacher trained on it. ``no_coaching`` is also CaT's lambda_0 = 0 row; the ``fd_*`` and
+the teacher the row needs (``history``: the teacher without safety hints, ``sh``): the shipped one,
+or a ``--teacher`` trained on it. ``no_coaching`` is also CaT's lambda_0 = 0 row; the ``fd_*`` and
 auxiliary-loss rows are without coaching, as the paper's."""
 
 
