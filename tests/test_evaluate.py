@@ -275,6 +275,43 @@ def test_workers_end_with_a_killed_evaluation(tmp_path):
     assert not alive, "workers went on after their evaluation was killed"
 
 
+PARENT_DIES_FIRST = """
+import multiprocessing, os, sys, time
+
+def child(path):
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(1.5)  # the parent dies meanwhile: by now this process is re-parented
+    from cat_gym.processes import exit_with_parent
+    exit_with_parent()
+    time.sleep(60)  # would drive on for nobody
+
+if __name__ == "__main__":
+    multiprocessing.get_context("spawn").Process(target=child, args=(sys.argv[1],)).start()
+    time.sleep(0.5)
+    os._exit(0)  # no clean-up, as under a signal
+"""
+
+
+def test_a_worker_whose_parent_died_before_it_watched_ends_too(tmp_path):
+    """exit_with_parent compares with the process that started the worker, not with whoever is its parent by then."""
+    script, pid_file = tmp_path / "parent.py", tmp_path / "child.pid"
+    script.write_text(PARENT_DIES_FIRST)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    subprocess.run([sys.executable, str(script), str(pid_file)], cwd=tmp_path, env=env, check=True, timeout=60)
+    deadline = time.time() + 30
+    while time.time() < deadline and not pid_file.is_file():
+        time.sleep(0.1)
+    pid = int(pid_file.read_text())
+    deadline = time.time() + 20
+    while time.time() < deadline and Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid):
+        time.sleep(0.2)
+    alive = Path(f"/proc/{pid}").exists() and "zombie" not in _state(pid)
+    if alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, "the worker went on after its parent was gone"
+
+
 def _state(pid: int) -> str:
     try:
         return next(line for line in Path(f"/proc/{pid}/status").read_text().splitlines() if line.startswith("State:")).lower()

@@ -290,11 +290,12 @@ def _failed_record(spec: RouteSpec, env, exc: Exception) -> dict:
 
 def _worker_process(agent: str, checkpoint: str | None, agent_kwargs: dict, trace: bool, tasks, results) -> None:
     """A worker process: drives tasks from the ``tasks`` queue, puts each record on ``results``, then None."""
-    import cat_gym  # noqa: F401  (registers the ids in a fresh process)
     from cat_gym.processes import exit_with_parent
+
+    exit_with_parent()  # before any work: the parent may have died while this process started
+    import cat_gym  # noqa: F401  (registers the ids in a fresh process)
     from policies.agents import make_agent
 
-    exit_with_parent()
     try:
         worker = _Worker(make_agent(agent, checkpoint, agent_kwargs), trace)
         worker.run_all(tasks.get, results.put)

@@ -186,10 +186,10 @@ _COLLECTOR: _Collector | None = None
 
 def _init(cfg: CollectConfig) -> None:
     global _COLLECTOR
-    import cat_gym  # noqa: F401
     from cat_gym.processes import exit_with_parent
 
     exit_with_parent()
+    import cat_gym  # noqa: F401
 
     _COLLECTOR = _Collector(cfg)
 
