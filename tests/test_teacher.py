@@ -757,9 +757,10 @@ def test_the_shipped_checkpoint_loads_and_drives_quick_routes_above_its_floor(tm
     assert results["provenance"]["checkpoint"] == "teacher_cpu_full.pt"
 
 
-SHIPPED_PRESET_FLOORS = {"history": ([2, 3], 60.0), "forecast": ([2, 3], 80.0)}
+SHIPPED_PRESET_FLOORS = {"basic": ([1, 2], 80.0), "history": ([2, 3], 60.0), "forecast": ([2, 3], 80.0)}
 """Per shipped BEV-preset teacher (results/teacher_cpu_CHANNELS.md): quick routes it completes, and the DS floor of their
-mean (history: 60.0 and 97.2 when shipped, 36.0 and 50.0 on routes 0 and 1; forecast: 100 and 100, 50.0 and 17.5)."""
+mean (basic: 100 on each when shipped, 60 and 42 on routes 0 and 3; history: 60.0 and 97.2, 36.0 and 50.0 on routes 0 and
+1; forecast: 100 and 100, 50.0 and 17.5)."""
 
 
 @pytest.mark.parametrize("channels", sorted(SHIPPED_PRESET_FLOORS))
@@ -774,19 +775,6 @@ def test_a_shipped_bev_preset_teacher_loads_and_drives_quick_routes_above_its_fl
     results = evaluate(EvalConfig(agent="teacher", checkpoint=str(path), suite="quick", routes=routes, out=str(tmp_path / "ev")), progress=False)
     assert [r["status"] for r in results["routes"]] == ["completed"] * len(routes)
     assert results["summary"]["ds_mean"] >= floor, results["summary"]
-
-
-def test_the_shipped_basic_teacher_loads_and_drives_quick_routes_above_its_floor(tmp_path):
-    """policies/checkpoints/teacher_cpu_basic.pt (results/teacher_cpu_basic.md): on quick routes 1 and 2 (repetition 0,
-    seed 0) it completes both with DS 80 or more on average (100 on each when shipped; 60 and 42 on routes 0 and 3)."""
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "policies" / "checkpoints" / "teacher_cpu_basic.pt"
-    ckpt = torch.load(path, weights_only=True)
-    assert ckpt["kind"] == "teacher" and ckpt["model_config"]["bev_channels"] == "basic"
-    results = evaluate(EvalConfig(agent="teacher", checkpoint=str(path), suite="quick", routes=[1, 2], out=str(tmp_path / "ev")), progress=False)
-    assert [r["status"] for r in results["routes"]] == ["completed", "completed"]
-    assert results["summary"]["ds_mean"] >= 80.0, results["summary"]
 
 
 def test_a_presets_bf16_becomes_fp32_on_a_cpu_without_native_bf16(monkeypatch):

@@ -99,11 +99,12 @@ def _student(name: str, label: str, paper: float | None, open_loop: bool = False
     if ablation not in ABLATIONS:
         raise ValueError(f"row {name}: no student ablation {ablation!r}")
     train = ("student", "--data", "data/train", "--val-data", "data/val", "--preset", "cpu", "--ablation", ablation, "--out", f"{RUNS}/{name}")
-    teacher = None if ABLATIONS[ablation].get("teacher_bev") is None else _teacher(ABLATIONS[ablation]["teacher_bev"])
+    bev = ABLATIONS[ablation].get("teacher_bev")
+    teacher = None if bev is None else _teacher(bev)
     if teacher is not None:
         train += ("--teacher", teacher.checkpoint)
     return Row(name, label, paper, "cat", f"{RUNS}/{name}/best.pt", train, open_loop=open_loop,
-               teacher=None if teacher is None or not teacher.train else teacher)
+               teacher=teacher if teacher is not None and teacher.train else None)  # a teacher to train first
 
 
 STUDENT_ROWS = {

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import functools
 import inspect
 import json
 import shlex
@@ -164,9 +165,10 @@ def trainer_parts(kind: str) -> tuple[type, Any, type | None]:
 PRECISIONS = ("fp32", "bf16")
 
 
+@functools.cache
 def native_bf16() -> bool:
     """Whether this CPU has bfloat16 arithmetic (AVX512-BF16 or AMX); without it torch emulates bf16 autocast, about
-    5 times slower than fp32 (README, Benchmarks)."""
+    5 times slower than fp32 (README, Benchmarks). Asked once per process: every ``TrainConfig.resolved`` reads it."""
     import torch
 
     caps = getattr(torch.cpu, "get_capabilities", None)
