@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import cat_gym  # noqa: F401
 from cat_gym.data import SceneLog
@@ -89,10 +90,20 @@ def test_dagger_collection_logs_the_experts_plan_where_the_teacher_drove(tmp_pat
         np.testing.assert_allclose(sample["waypoints"].numpy(), log.labels(int(teacher_ticks[3]))[PLAN_LABEL], atol=1e-4)
     assert PLAN_LABEL not in sample and DROVE_LABEL not in sample and "target_speed" in sample
     assert len(ds) == (n - 1) + ds.ticks_per_log[1]
+    # training sees the relabelled ticks dagger_repeat times as often, the expert's own once
+    from cat_gym.training.teacher import TeacherTrainConfig, training_positions
+
+    relabelled = ds.relabelled_mask()
+    expected = np.concatenate([np.full(int(count), Path(p).parent.name == "dagger") for p, count in zip(ds.paths, ds.ticks_per_log)])
+    np.testing.assert_array_equal(relabelled, expected)
+    cfg = TeacherTrainConfig(data="unused", out="unused", keep_stationary=1.0, turn_repeat=1, dagger_repeat=3).resolved()
+    positions, _ = training_positions(cfg, ds)
+    np.testing.assert_array_equal(np.bincount(positions.indices, minlength=len(ds)), 1 + 2 * relabelled)
+    with pytest.raises(ValueError, match="dagger_repeat"):
+        TeacherTrainConfig(dagger_repeat=0).resolved()
 
 
 def test_collect_refuses_a_learned_driver_without_the_expert_as_labeller(tmp_path):
-    import pytest
 
     with pytest.raises(ValueError, match="label"):
         collect(CollectConfig(suite="quick", routes=[0], out=str(tmp_path), workers=1, agent="teacher"), progress=False)
@@ -105,7 +116,6 @@ def test_collect_refuses_a_learned_driver_without_the_expert_as_labeller(tmp_pat
 
 def test_the_ray_backend_writes_the_logs_of_the_local_backend(tmp_path):
     """Ray actors send their logs back: the same file, byte for byte, as a local collection."""
-    import pytest
 
     ray = pytest.importorskip("ray")
     try:

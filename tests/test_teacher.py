@@ -245,7 +245,7 @@ def test_standing_ticks_are_thinned_and_never_displaced(logs):
 
 
 def test_turning_ticks_are_repeated(logs):
-    from cat_gym.training.teacher import with_turns_repeated
+    from cat_gym.training.teacher import with_repeated
 
     ds = SceneLogDataset(logs, observation="teacher", preset="cpu", require_valid_waypoints=True)
     turning = ds.turning_mask(2.0)
@@ -254,11 +254,11 @@ def test_turning_ticks_are_repeated(logs):
         last = ds.log(ds.locate(index)[0]).waypoints(ds.locate(index)[1])[-1]
         assert (abs(last[1]) > 2.0) == expected, f"the last waypoint {last} of tick {index}"
     everything = np.arange(len(ds))
-    repeated = with_turns_repeated(turning, everything, 3)
+    repeated = with_repeated(turning, everything, 3)
     np.testing.assert_array_equal(np.bincount(repeated, minlength=len(ds)), 1 + 2 * turning)
     np.testing.assert_array_equal(repeated[: len(ds)], everything)
     assert np.all(np.diff(repeated[len(ds): len(ds) + int(turning.sum())]) > 0), "each copy keeps tick order"
-    assert with_turns_repeated(turning, everything, 1) is everything
+    assert with_repeated(turning, everything, 1) is everything
     both = ds.stationary_and_turning_masks(2.0)  # one pass over the logs gives the same two masks
     np.testing.assert_array_equal(both[0], ds.stationary_mask())
     np.testing.assert_array_equal(both[1], turning)

@@ -302,6 +302,11 @@ class SceneLogDataset(Dataset):
         """(len(self),) bool: samples whose logged future bends more than ``lateral_m`` sideways (``SceneLog.turning``)."""
         return self._tick_masks(lambda log: log.turning(lateral_m=lateral_m))[0]
 
+    def relabelled_mask(self) -> np.ndarray:
+        """(len(self),) bool: samples of logs another agent drove and the expert labelled (``SceneLog.has_plan``:
+        ``cat-gym collect --label expert``)."""
+        return self._tick_masks(lambda log: np.full(log.num_ticks, log.has_plan))[0]
+
     def stationary_and_turning_masks(self, lateral_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
         """``stationary_mask()`` and ``turning_mask(lateral_m)`` from one pass over the logs."""
         stationary, turning = self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m))

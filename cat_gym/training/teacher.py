@@ -51,6 +51,9 @@ class SceneLogTrainConfig(TrainConfig):
     (1: as often as any other)."""
     turn_lateral_m: float = 2.0
     """A tick is a turn when its position 2.5 s on lies more than this sideways of its heading."""
+    dagger_repeat: int = 1
+    """Each training tick of a log that another agent drove and the expert labelled (``cat-gym collect --label expert``,
+    DAgger) is seen this many times as often (1: as often as any other)."""
     pose_fraction: float = 0.5
     """Share of the moving training samples seen from a displaced ego pose with labels that lead back to the logged path
     (0: off)."""
@@ -70,7 +73,7 @@ class SceneLogTrainConfig(TrainConfig):
 
         if isinstance(self.pose_lead_back, bool) or not isinstance(self.pose_lead_back, int) or not 1 <= self.pose_lead_back <= WAYPOINT_COUNT:
             raise ValueError(f"pose_lead_back must be a waypoint number in 1..{WAYPOINT_COUNT}, got {self.pose_lead_back!r}")
-        for key in ("sample_chunk", "turn_repeat"):
+        for key in ("sample_chunk", "turn_repeat", "dagger_repeat"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
@@ -151,14 +154,14 @@ def thinned_indices(stationary: np.ndarray, keep_stationary: float, seed: int) -
     return np.flatnonzero(keep)
 
 
-def with_turns_repeated(turning: np.ndarray, indices: np.ndarray, repeat: int) -> np.ndarray:
-    """``indices`` followed by ``repeat - 1`` more copies of those of them that are turns
-    (``turning``, ``SceneLogDataset.turning_mask``), each copy in order so that random blocks
-    of consecutive positions stay blocks of consecutive ticks."""
+def with_repeated(chosen: np.ndarray, indices: np.ndarray, repeat: int) -> np.ndarray:
+    """``indices`` followed by ``repeat - 1`` more copies of those of them that ``chosen`` marks (a per-tick bool
+    array: the turns of ``SceneLogDataset.turning_mask``, the relabelled ticks of ``relabelled_mask``), each copy in
+    order so that random blocks of consecutive positions stay blocks of consecutive ticks."""
     if repeat <= 1:
         return indices
-    turns = indices[turning[indices]]
-    return np.concatenate([indices] + [turns] * (repeat - 1))
+    picked = indices[chosen[indices]]
+    return np.concatenate([indices] + [picked] * (repeat - 1))
 
 
 def training_positions(cfg: SceneLogTrainConfig, train_set: SceneLogDataset):
@@ -167,7 +170,9 @@ def training_positions(cfg: SceneLogTrainConfig, train_set: SceneLogDataset):
 
     stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
     kept = thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
-    train_indices = with_turns_repeated(turning, kept, cfg.turn_repeat)
+    train_indices = with_repeated(turning, kept, cfg.turn_repeat)
+    if cfg.dagger_repeat > 1:
+        train_indices = with_repeated(train_set.relabelled_mask(), train_indices, cfg.dagger_repeat)
     augmented = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m, yaw_deg=cfg.pose_yaw_deg,
                               seed=cfg.seed, lead_back=cfg.pose_lead_back, speed_dropout=cfg.speed_dropout)
     return augmented, len(kept)
