@@ -103,6 +103,16 @@ def test_dagger_collection_logs_the_experts_plan_where_the_teacher_drove(tmp_pat
         TeacherTrainConfig(dagger_repeat=0).resolved()
 
 
+def test_a_learned_driver_collects_routes_in_lockstep_with_the_logs_of_one_at_a_time(tmp_path):
+    # the teacher drives both routes at once (one forward pass per tick for the two), then route 1 alone
+    cfg = dict(suite="quick", workers=1, agent="teacher", label="expert", expert_share=0.25)
+    together = collect(CollectConfig(routes=[0, 1], out=str(tmp_path / "together"), **cfg), progress=False)
+    alone = collect(CollectConfig(routes=[1], out=str(tmp_path / "alone"), **cfg), progress=False)
+    assert together["routes_written"] == 2 and alone["routes_written"] == 1, (together, alone)
+    name = "0001_Town02.h5"
+    assert (tmp_path / "together" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes()
+
+
 def test_collect_refuses_a_learned_driver_without_the_expert_as_labeller(tmp_path):
 
     with pytest.raises(ValueError, match="label"):

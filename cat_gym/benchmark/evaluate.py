@@ -31,9 +31,7 @@ Both write the same records: a task's record depends on its seed and route alone
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
-import queue
 import shlex
 import time
 import traceback
@@ -47,6 +45,7 @@ from tqdm import tqdm
 from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.criteria.scoring import route_score_record, summarize
 from cat_gym.files import atomic_write_json
+from cat_gym.processes import run_in_slots, run_worker_processes
 
 BACKENDS = ("local", "ray")
 RECORDS = "records.jsonl"
@@ -186,60 +185,13 @@ class _Worker:
     def run_all(self, next_task, emit) -> None:
         """Drive the tasks ``next_task()`` hands out (None: no more) in up to ``slots`` lockstep
         slots, calling ``emit(record)`` as each route ends."""
-        drives: list[_Drive | None] = [None] * self.slots
-        more = True
-        while True:
-            for slot in range(self.slots):
-                while more and drives[slot] is None:
-                    task = next_task()
-                    if task is None:
-                        more = False
-                        break
-                    started = self.start(*task, slot=slot)
-                    if isinstance(started, dict):
-                        emit(started)
-                    else:
-                        drives[slot] = started
-            active = [d for d in drives if d is not None]
-            if not active:
-                return
-            for drive, record in self.step(active):
-                drives[drives.index(drive)] = None
-                emit(record)
+        run_in_slots(self.slots, next_task, lambda task, slot: self.start(*task, slot=slot), self.step, emit)
 
 
 def _run_processes(cfg: EvalConfig, todo: list, finish, unfinished: int) -> None:
     """The local backend: ``cfg.workers`` spawned processes take tasks from a queue."""
-    ctx = multiprocessing.get_context("spawn")
-    tasks, results = ctx.Queue(), ctx.Queue()
-    count = min(cfg.workers, len(todo))
-    for task in todo:
-        tasks.put(task)
-    for _ in range(count):
-        tasks.put(None)
-    processes = [ctx.Process(target=_worker_process, args=(cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace, tasks, results),
-                             daemon=True) for _ in range(count)]
-    for process in processes:
-        process.start()
-    try:
-        running = count
-        while running:
-            try:
-                record = results.get(timeout=10.0)
-            except queue.Empty:
-                if not any(process.is_alive() for process in processes):
-                    raise RuntimeError(f"the evaluation's workers died before the last of its {unfinished} route(s) finished: "
-                                       "run the same command again to resume") from None
-                continue
-            if record is None:
-                running -= 1
-            else:
-                finish(record)
-    finally:
-        for process in processes:
-            process.join(timeout=5)
-            if process.is_alive():
-                process.terminate()
+    run_worker_processes(cfg.workers, _worker_process, (cfg.agent, cfg.checkpoint, cfg.agent_kwargs, cfg.trace), todo, finish,
+                         f"the evaluation ({unfinished} route(s) unfinished)")
 
 
 class RayRouteWorker:

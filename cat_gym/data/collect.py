@@ -7,7 +7,9 @@ is logged (``PLAN_LABEL``, the log's waypoint label, with its ``target_speed``);
 segments of ``mix_every`` ticks the expert's own action is applied with probability
 ``expert_share`` (drawn from the route's seed) and the agent's otherwise
 (``DROVE_LABEL`` says which). Decay ``expert_share`` from one DAgger iteration to the
-next.
+next. A learned driver drives ``forward_batch`` routes at a time in lockstep in each worker
+(one forward pass per tick for all of them, as ``cat-gym evaluate`` does; a route's log is the
+same whatever shares its pass), so its arithmetic is not paid at batch 1 each tick.
 
 The weather changes every ``weather_every`` ticks (a name drawn from the route's
 seed), so one route's log shows several looks; the world and the BEV do not depend
@@ -22,7 +24,6 @@ rendered from the logs when they are loaded.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,9 +31,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cat_gym.benchmark.evaluate import make_agent_env, task_seed
+from cat_gym.benchmark.evaluate import lockstep_slots, make_agent_env, task_seed
 from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL, SceneLogWriter
+from cat_gym.processes import run_in_slots, run_worker_processes
 from cat_gym.world.weather import WEATHER_NAMES
 
 
@@ -111,114 +113,183 @@ def log_name(spec: RouteSpec) -> str:
     return f"{spec.index:04d}_{spec.town}.h5"
 
 
+class _Route:
+    """One route under way in a collection: its env, driver, labeller and open log."""
+
+    def __init__(self, spec: RouteSpec, seed: int, weather_every: int, env, agent, labeller, log: SceneLogWriter, path: Path):
+        self.spec, self.seed, self.weather_every, self.env, self.agent, self.labeller, self.log, self.path = \
+            spec, seed, weather_every, env, agent, labeller, log, path
+        self.t0 = time.perf_counter()
+        self.rng = np.random.default_rng(seed)
+        self.mix = np.random.default_rng([seed, 1])
+        self.obs = None
+        self.ticks = self.expert_ticks = 0
+        self.expert_drives = False
+
+
 class _Collector:
+    """Drives routes into scene logs. A learned driver (an agent with ``act_batch``) drives
+    ``forward_batch`` routes in lockstep, one env per slot, one forward pass per tick for all of
+    them (as ``cat-gym evaluate`` does); the expert and the other privileged drivers one at a time."""
+
     def __init__(self, cfg: CollectConfig):
         from policies.agents import make_agent
 
         self.cfg = cfg
         self.agent = make_agent(cfg.agent, cfg.checkpoint)
-        if hasattr(self.agent, "forward_batch"):  # one route at a time: forward passes at batch 1
-            self.agent.forward_batch = 1
-        self.labeller = None
-        if cfg.label == "expert":
-            from policies.expert_plan import ExpertPlan
-
-            self.labeller = ExpertPlan()
-        elif self.agent.observation != "none":
+        self.slots = lockstep_slots(self.agent)
+        if cfg.label is None and self.agent.observation != "none":
             raise ValueError(f"collect drives a privileged agent (observation 'none') unless the expert labels its drives (label 'expert'); "
                              f"{cfg.agent!r} needs {self.agent.observation!r}")
         self.envs: dict = {}
+        self.open: set[_Route] = set()
+        """The routes whose logs are open."""
 
-    def env_for(self, spec: RouteSpec):
-        if spec.traffic not in self.envs:
-            self.envs[spec.traffic] = make_agent_env(self.agent, spec.traffic)
-        return self.envs[spec.traffic]
+    def env_for(self, spec: RouteSpec, slot: int = 0):
+        key = (slot, spec.traffic)
+        if key not in self.envs:
+            self.envs[key] = make_agent_env(self.agent, spec.traffic)
+        return self.envs[key]
 
-    def run(self, spec: RouteSpec, out: str, seed: int, weather_every: int) -> dict:
-        t0 = time.perf_counter()
-        env = self.env_for(spec)
-        route = spec.build_route()
-        rng = np.random.default_rng(seed)
-        mix = np.random.default_rng([seed, 1])
-        obs, _ = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
-        self.agent.reset(env)
-        if self.labeller is not None:
-            self.labeller.reset(env)
-        path = Path(out) / log_name(spec)
-        meta = {"suite": spec.suite, "route": spec.name, "seed": seed, "agent": self.agent.name, "traffic": spec.traffic,
-                "settings": env.unwrapped.settings.as_dict()}
-        if self.labeller is not None:
-            meta.update(label="expert", expert_share=self.cfg.expert_share, mix_every=self.cfg.mix_every,
-                        checkpoint=getattr(self.agent, "checkpoint", None))
-        info: dict = {}
-        ticks = expert_ticks = 0
-        expert_drives = False
-        with SceneLogWriter(path, spec.town, route, meta=meta) as log:
+    def start(self, task, slot: int = 0) -> _Route | dict:
+        """A route reset, its log open and holding the first tick; or its error record."""
+        spec, out, seed, weather_every = task
+        try:
+            env = self.env_for(spec, slot)
+            agent = self.agent.spawn() if self.slots > 1 else self.agent
+            labeller = None
+            if self.cfg.label == "expert":
+                from policies.expert_plan import ExpertPlan
+
+                labeller = ExpertPlan()
+            route = spec.build_route()
+            obs, _ = env.reset(seed=seed, options={"route": route, "weather": spec.weather, "scenarios": spec.scenarios})
+            agent.reset(env)
+            if labeller is not None:
+                labeller.reset(env)
+            path = Path(out) / log_name(spec)
+            meta = {"suite": spec.suite, "route": spec.name, "seed": seed, "agent": agent.name, "traffic": spec.traffic,
+                    "settings": env.unwrapped.settings.as_dict()}
+            if labeller is not None:
+                meta.update(label="expert", expert_share=self.cfg.expert_share, mix_every=self.cfg.mix_every,
+                            checkpoint=getattr(agent, "checkpoint", None))
+            log = SceneLogWriter(path, spec.town, route, meta=meta)
+        except Exception as exc:
+            return _error_record(spec, exc)
+        drive = _Route(spec, seed, weather_every, env, agent, labeller, log, path)
+        drive.obs = obs
+        self.open.add(drive)
+        try:
             log.append(env.unwrapped)
-            while True:
-                action = self.agent.act(env, obs)
-                if self.labeller is None:
-                    labels = {"target_speed": float((getattr(self.agent, "info", {}) or {}).get("target_speed", np.nan))}
-                else:
-                    if ticks % self.cfg.mix_every == 0:
-                        expert_drives = bool(mix.random() < self.cfg.expert_share)
-                    plan, _ = self.labeller.plan(env)
-                    labels = {"target_speed": float(self.labeller.info["target_speed"]), PLAN_LABEL: plan, DROVE_LABEL: float(expert_drives)}
-                    if expert_drives:
-                        action = self.labeller.expert_action
-                        expert_ticks += 1
-                obs, _, terminated, truncated, info = env.step(action)
-                ticks += 1
-                log.append(env.unwrapped, action, labels)
-                if terminated or truncated:
-                    break
-                if weather_every and round(env.unwrapped.world.t / 0.1) % weather_every == 0:
-                    env.unwrapped.set_weather(WEATHER_NAMES[int(rng.integers(len(WEATHER_NAMES)))])
-        record = {"route": spec.name, "file": path.name, "ticks": log.num_ticks, "bytes": path.stat().st_size, "seconds": time.perf_counter() - t0,
-                  "ds": info.get("score", {}).get("ds"), "status": info.get("score", {}).get("status")}
-        if self.labeller is not None:
-            record["expert_share"] = round(expert_ticks / max(ticks, 1), 3)
+        except Exception as exc:
+            return self._abort(drive, exc)
+        return drive
+
+    def _abort(self, drive: _Route, exc: BaseException) -> dict:
+        drive.log.discard()  # the half-written log goes
+        self.open.discard(drive)
+        return _error_record(drive.spec, exc)
+
+    def _labelled(self, drive: _Route, action):
+        """(the action applied, the tick's labels): the driver's own, or with the expert labelling it, the
+        expert's plan and (in the segments it drives) its action."""
+        if drive.labeller is None:
+            return action, {"target_speed": float((getattr(drive.agent, "info", {}) or {}).get("target_speed", np.nan))}
+        if drive.ticks % self.cfg.mix_every == 0:
+            drive.expert_drives = bool(drive.mix.random() < self.cfg.expert_share)
+        plan, _ = drive.labeller.plan(drive.env)
+        labels = {"target_speed": float(drive.labeller.info["target_speed"]), PLAN_LABEL: plan, DROVE_LABEL: float(drive.expert_drives)}
+        if drive.expert_drives:
+            drive.expert_ticks += 1
+            return drive.labeller.expert_action, labels
+        return action, labels
+
+    def step(self, drives: list[_Route]) -> list[tuple[_Route, dict]]:
+        """One tick of every route (one ``act_batch`` call when there are several); those that ended, with their records."""
+        try:
+            if self.slots > 1:
+                actions = type(self.agent).act_batch([d.agent for d in drives], [d.obs for d in drives])
+            else:
+                actions = [drives[0].agent.act(drives[0].env, drives[0].obs)]
+        except Exception as exc:  # the driver failed: every route of its pass fails
+            return [(d, self._abort(d, exc)) for d in drives]
+        ended = []
+        for drive, action in zip(drives, actions):
+            try:
+                record = self._advance(drive, action)
+            except Exception as exc:  # one broken route does not stop the collection
+                record = self._abort(drive, exc)
+            if record is not None:
+                ended.append((drive, record))
+        return ended
+
+    def _advance(self, drive: _Route, action) -> dict | None:
+        """Label, apply and log one tick of ``drive``; its record when the route ended."""
+        env = drive.env
+        action, labels = self._labelled(drive, action)
+        drive.obs, _, terminated, truncated, info = env.step(action)
+        drive.ticks += 1
+        drive.log.append(env.unwrapped, action, labels)
+        if not (terminated or truncated):
+            if drive.weather_every and round(env.unwrapped.world.t / 0.1) % drive.weather_every == 0:
+                env.unwrapped.set_weather(WEATHER_NAMES[int(drive.rng.integers(len(WEATHER_NAMES)))])
+            return None
+        drive.log.close()
+        self.open.discard(drive)
+        record = {"route": drive.spec.name, "file": drive.path.name, "ticks": drive.log.num_ticks, "bytes": drive.path.stat().st_size,
+                  "seconds": time.perf_counter() - drive.t0, "ds": info.get("score", {}).get("ds"), "status": info.get("score", {}).get("status")}
+        if drive.labeller is not None:
+            record["expert_share"] = round(drive.expert_ticks / max(drive.ticks, 1), 3)
         return record
 
+    def run_all(self, next_task, emit) -> None:
+        """Collect the tasks ``next_task()`` hands out (None: no more), ``emit(record)`` as each route ends."""
+        try:
+            run_in_slots(self.slots, next_task, self.start, self.step, emit)
+        finally:  # interrupted (KeyboardInterrupt included): the logs under way are discarded, the finished ones kept
+            for drive in list(self.open):
+                drive.log.discard()
+            self.open.clear()
 
-_COLLECTOR: _Collector | None = None
+
+def _error_record(spec: RouteSpec, exc: BaseException) -> dict:
+    return {"route": spec.name, "error": f"{type(exc).__name__}: {exc}", "ticks": 0, "bytes": 0, "seconds": 0.0}
 
 
-def _init(cfg: CollectConfig) -> None:
-    global _COLLECTOR
+def _collect_process(cfg: CollectConfig, tasks, results) -> None:
+    """A worker process: collects the routes of the ``tasks`` queue, puts each record on ``results``, then None."""
     from cat_gym.processes import exit_with_parent
 
-    exit_with_parent()
-    import cat_gym  # noqa: F401
+    exit_with_parent()  # before any work: the parent may have died while this process started
+    import cat_gym  # noqa: F401  (registers the ids in a fresh process)
 
-    _COLLECTOR = _Collector(cfg)
-
-
-def _run(task, collector: _Collector | None = None) -> dict:
-    spec, out, seed, weather_every = task
     try:
-        return (collector or _COLLECTOR).run(spec, out, seed, weather_every)
-    except Exception as exc:  # one broken route does not stop the collection
-        return {"route": spec.name, "error": f"{type(exc).__name__}: {exc}", "ticks": 0, "bytes": 0, "seconds": 0.0}
+        _Collector(cfg).run_all(tasks.get, results.put)
+    finally:
+        results.put(None)
 
 
 class RayCollector:
-    """A Ray actor's body (``--backend ray``): drives a route into a temporary folder and returns
-    its record and the log's bytes, which the caller writes into ``out``."""
+    """A Ray actor's body (``--backend ray``): drives a batch of routes (as many as its driver takes in lockstep) into a
+    temporary folder and returns their records and the logs' bytes, which the caller writes into ``out``."""
 
     def __init__(self, cfg: CollectConfig):
         import cat_gym  # noqa: F401
 
         self.collector = _Collector(cfg)
 
-    def run(self, task) -> tuple[dict, bytes | None]:
+    def run(self, tasks: list) -> list[tuple[dict, bytes | None]]:
         import tempfile
 
-        spec, _, seed, weather_every = task
         with tempfile.TemporaryDirectory() as tmp:
-            record = _run((spec, tmp, seed, weather_every), self.collector)
-            path = Path(tmp) / log_name(spec)
-            return record, (path.read_bytes() if "error" not in record and path.exists() else None)
+            records: list[dict] = []
+            pending = iter([(spec, tmp, seed, weather_every) for spec, _, seed, weather_every in tasks])
+            self.collector.run_all(lambda: next(pending, None), records.append)
+            out = []
+            for record in records:
+                path = Path(tmp) / record["file"] if "file" in record else None
+                out.append((record, path.read_bytes() if path is not None and "error" not in record and path.exists() else None))
+            return out
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -234,7 +305,6 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     """Write the scene logs of a suite into ``cfg.out`` (resumable); returns the totals."""
-    global _COLLECTOR
     specs = get_suite(cfg.suite)
     if cfg.routes is not None:
         bad = [i for i in cfg.routes if not 0 <= i < len(specs)]
@@ -257,28 +327,26 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
         bar.update(1)
 
     if todo:
-        _COLLECTOR = _Collector(cfg)  # here, so that a wrong agent fails at once rather than in the workers
+        collector = _Collector(cfg)  # here, so that a wrong agent fails at once rather than in the workers
         if cfg.backend == "ray":
             from cat_gym.ray_backend import map_unordered
 
-            for record, data in map_unordered(RayCollector, (cfg,), todo, cfg.workers, cfg.ray_address):
-                if data is not None:
-                    _write_atomic(out / record["file"], data)
-                finish(record)
+            batches = [todo[i:i + collector.slots] for i in range(0, len(todo), collector.slots)]
+            for results in map_unordered(RayCollector, (cfg,), batches, cfg.workers, cfg.ray_address):
+                for record, data in results:
+                    if data is not None:
+                        _write_atomic(out / record["file"], data)
+                    finish(record)
         elif cfg.workers == 1:
-            for task in todo:
-                finish(_run(task))
+            pending = iter(todo)
+            collector.run_all(lambda: next(pending, None), finish)
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init, initargs=(cfg,)) as pool:
-                for r in pool.imap_unordered(_run, todo):
-                    finish(r)
+            run_worker_processes(cfg.workers, _collect_process, (cfg,), todo, finish, f"the collection into {cfg.out}")
     bar.close()
     wall = time.perf_counter() - start
     ticks = sum(r["ticks"] for r in done)
-    busy = sum(r["seconds"] for r in done)
     summary = {"config": asdict(cfg), "routes_written": sum("error" not in r for r in done), "errors": [r for r in done if "error" in r],
-               "ticks": ticks, "wall_s": round(wall, 1), "ticks_per_s_per_worker": round(ticks / busy, 1) if busy else None,
+               "ticks": ticks, "wall_s": round(wall, 1), "ticks_per_s_per_worker": round(ticks / wall / max(1, min(cfg.workers, len(todo))), 1) if ticks else None,
                "bytes_per_tick": round(sum(r["bytes"] for r in done) / ticks, 1) if ticks else None,
                "command": command_line(cfg)}
     if done:
