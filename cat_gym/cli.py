@@ -27,6 +27,11 @@ def _bench(args: argparse.Namespace) -> int:
         run_train_bench(TrainBenchConfig(kind=args.train, data=args.data, preset=args.preset, batches=args.batches, batch_size=args.batch_size,
                                          threads=args.threads, workers=args.workers, precision=args.precision, out=args.out))
         return 0
+    if args.collect is not None:
+        from cat_gym.data.collect import bench_collect
+
+        bench_collect(args.collect, parse_routes(args.routes), suite=args.suite, checkpoint=args.checkpoint, out=args.out)
+        return 0
     from cat_gym.bench import BenchConfig, run_bench
 
     run_bench(BenchConfig(steps=args.steps, actor_counts=tuple(args.actors), town=args.town, out=args.out))
@@ -139,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--threads", type=int, default=None, help="--train: torch threads (default the preset's)")
     bench.add_argument("--workers", type=int, default=None, help="--train: DataLoader workers (rl: env processes; default the preset's)")
     bench.add_argument("--precision", default=None, choices=("fp32", "bf16"), help="--train: default the preset's")
+    bench.add_argument("--collect", default=None, metavar="AGENT",
+                       help="measure a DAgger collection driven by this learned agent instead: lockstep against one route at a time")
+    bench.add_argument("--suite", default="train", help="--collect: the suite of the routes")
+    bench.add_argument("--routes", default=None, help="--collect: suite positions (0,3,5:9; default train routes 3100:3116)")
+    bench.add_argument("--checkpoint", default=None, help="--collect: the driver's checkpoint (default the one it ships)")
     bench.set_defaults(func=_bench)
     ev = sub.add_parser("evaluate", help="run an agent over a route suite (closed loop, resumable)")
     ev.add_argument("--agent", default="expert", help="agent name (expert, route_follower, ...) or module:factory")

@@ -1,5 +1,6 @@
 """cat-gym collect: scene logs of the expert's drives, resumable after a kill."""
 
+import json
 import os
 import signal
 import subprocess
@@ -137,3 +138,16 @@ def test_the_ray_backend_writes_the_logs_of_the_local_backend(tmp_path):
         ray.shutdown()
     local, on_ray = (tmp_path / "local" / "0000_Town02.h5").read_bytes(), (tmp_path / "ray" / "0000_Town02.h5").read_bytes()
     assert local == on_ray and not list((tmp_path / "ray").glob("*.partial"))
+
+
+def test_the_collection_bench_times_lockstep_against_one_route_at_a_time(tmp_path):
+    from cat_gym.data.collect import bench_collect
+
+    out = tmp_path / "bench.json"
+    result = bench_collect("teacher", [0], suite="quick", out=str(out), progress=False)
+    assert result["lockstep"]["slots"] == 16 and result["one_at_a_time"]["slots"] == 1
+    for mode in ("lockstep", "one_at_a_time"):
+        assert result[mode]["errors"] == 0 and result[mode]["ticks"] > 100 and result[mode]["ticks_per_cpu_s"] > 0
+    assert result["speedup_per_cpu_s"] == round(result["lockstep"]["ticks_per_cpu_s"] / result["one_at_a_time"]["ticks_per_cpu_s"], 2)
+    assert result["command"].startswith("cat-gym bench --collect teacher --suite quick --routes 0")
+    assert json.loads(out.read_text())["command"] == result["command"]

@@ -352,3 +352,67 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     if done:
         (out / f"collection_{int(time.time())}.json").write_text(json.dumps({**summary, "routes": done}, indent=2))
     return summary
+
+
+BENCH_COLLECT_ROUTES = list(range(3100, 3116))
+"""``train`` routes of ``bench_collect`` (in no collected data set): 16, one lockstep pass's worth."""
+
+
+def bench_collect(agent: str, routes: list[int] | None = None, suite: str = "train", checkpoint: str | None = None,
+                  out: str | None = None, progress: bool = True) -> dict:
+    """``cat-gym bench --collect AGENT``: a DAgger collection's speed (``agent`` drives, the expert labels, a quarter of the
+    segments the expert's) over the same routes in this process, in lockstep (its ``forward_batch`` routes per forward
+    pass) and one route at a time (batch 1, the reference): ticks per second of wall time and per CPU-second of this
+    process (one torch thread; the second reads the same on a shared machine). The logs go to a temporary folder;
+    writes ``out`` as JSON when given."""
+    import shlex
+    import tempfile
+
+    import torch
+
+    from cat_gym.files import atomic_write_json
+
+    if routes is None and suite != "train":
+        raise ValueError(f"bench_collect's default routes are train routes: name the routes of suite {suite!r}")
+    routes = list(BENCH_COLLECT_ROUTES if routes is None else routes)
+    specs = get_suite(suite)
+    bad = [i for i in routes if not 0 <= i < len(specs)]
+    if bad:
+        raise ValueError(f"route positions {bad} are outside suite {suite!r} (0..{len(specs) - 1})")
+    torch.set_num_threads(1)
+    result: dict = {"agent": agent, "suite": suite, "routes": routes, "checkpoint": checkpoint}
+    for mode in ("lockstep", "one_at_a_time"):
+        cfg = CollectConfig(suite=suite, routes=routes, out="unused", workers=1, agent=agent, label="expert", expert_share=0.25,
+                            checkpoint=checkpoint)
+        collector = _Collector(cfg)
+        if mode == "one_at_a_time":
+            if hasattr(collector.agent, "forward_batch"):
+                collector.agent.forward_batch = 1
+            collector.slots = 1
+        with tempfile.TemporaryDirectory() as tmp:
+            pending = iter([(specs[i], tmp, task_seed(cfg.seed, specs[i].index, 0), cfg.weather_every) for i in routes])
+            records: list[dict] = []
+            bar = tqdm(total=len(routes), desc=f"bench collect {agent} {mode}", unit="route", disable=not progress)
+            t0, c0 = time.perf_counter(), time.process_time()
+            collector.run_all(lambda: next(pending, None), lambda r: (records.append(r), bar.update(1)))
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            bar.close()
+        ticks = sum(r["ticks"] for r in records)
+        result[mode] = {"slots": collector.slots, "ticks": ticks, "errors": sum("error" in r for r in records),
+                        "ticks_per_s": round(ticks / wall, 1), "ticks_per_cpu_s": round(ticks / cpu, 1)}
+    result["speedup_per_cpu_s"] = round(result["lockstep"]["ticks_per_cpu_s"] / result["one_at_a_time"]["ticks_per_cpu_s"], 2)
+    command = f"cat-gym bench --collect {agent}" + (f" --suite {suite}" if suite != "train" else "")
+    if routes != BENCH_COLLECT_ROUTES:
+        command += " --routes " + ",".join(str(r) for r in routes)
+    if checkpoint:
+        command += f" --checkpoint {shlex.quote(checkpoint)}"
+    if out:
+        command += f" --out {shlex.quote(out)}"
+    result["command"] = command
+    if progress:
+        print(f"{command}: lockstep {result['lockstep']['ticks_per_cpu_s']} ticks per CPU-second ({result['lockstep']['slots']} routes "
+              f"per pass), one at a time {result['one_at_a_time']['ticks_per_cpu_s']}: {result['speedup_per_cpu_s']}x")
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out, result)
+    return result
