@@ -105,6 +105,14 @@ def lockstep_slots(agent) -> int:
     return int(getattr(agent, "forward_batch", 1)) if hasattr(type(agent), "act_batch") else 1
 
 
+def lockstep_actions(agent, drives: list) -> list:
+    """The actions of the drives of one lockstep tick (each with ``agent``, ``env`` and ``obs``): one ``act_batch`` call
+    of ``agent``'s class when it drives several routes at a time (``lockstep_slots``), else the one drive's ``act``."""
+    if lockstep_slots(agent) > 1:
+        return type(agent).act_batch([d.agent for d in drives], [d.obs for d in drives])
+    return [drives[0].agent.act(drives[0].env, drives[0].obs)]
+
+
 class _Drive:
     """One route under way in a worker: its task, env, agent and trace."""
 
@@ -161,10 +169,7 @@ class _Worker:
         drives that ended, with their records."""
         ended: list[tuple[_Drive, dict]] = []
         try:
-            if self.slots > 1:
-                actions = type(self.agent).act_batch([d.agent for d in drives], [d.obs for d in drives])
-            else:
-                actions = [drives[0].agent.act(drives[0].env, drives[0].obs)]
+            actions = lockstep_actions(self.agent, drives)
         except Exception as exc:  # the agent failed: every route of its pass fails
             return [(d, self._finish(d.spec, d.repetition, d.seed, d.t0, _failed_record(d.spec, d.env, exc), d.traced)) for d in drives]
         for drive, action in zip(drives, actions):

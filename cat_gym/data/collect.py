@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cat_gym.benchmark.evaluate import lockstep_slots, make_agent_env, task_seed
+from cat_gym.benchmark.evaluate import lockstep_actions, lockstep_slots, make_agent_env, task_seed
 from cat_gym.benchmark.suites import RouteSpec, get_suite
 from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL, SceneLogWriter
 from cat_gym.processes import run_in_slots, run_worker_processes
@@ -207,10 +207,7 @@ class _Collector:
     def step(self, drives: list[_Route]) -> list[tuple[_Route, dict]]:
         """One tick of every route (one ``act_batch`` call when there are several); those that ended, with their records."""
         try:
-            if self.slots > 1:
-                actions = type(self.agent).act_batch([d.agent for d in drives], [d.obs for d in drives])
-            else:
-                actions = [drives[0].agent.act(drives[0].env, drives[0].obs)]
+            actions = lockstep_actions(self.agent, drives)
         except Exception as exc:  # the driver failed: every route of its pass fails
             return [(d, self._abort(d, exc)) for d in drives]
         ended = []
