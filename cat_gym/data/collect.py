@@ -98,15 +98,20 @@ def command_line(cfg: CollectConfig) -> str:
     if cfg.backend != "local":
         text += f" --backend {cfg.backend}" + (f" --ray-address {cfg.ray_address}" if cfg.ray_address else "")
     if cfg.routes is not None:
-        parts, routes, k = [], sorted(set(cfg.routes)), 0
-        while k < len(routes):
-            j = k
-            while j + 1 < len(routes) and routes[j + 1] == routes[j] + 1:
-                j += 1
-            parts.append(str(routes[k]) if j == k else f"{routes[k]}:{routes[j] + 1}")
-            k = j + 1
-        text += " --routes " + ",".join(parts)
+        text += " --routes " + routes_text(cfg.routes)
     return text
+
+
+def routes_text(routes: list[int]) -> str:
+    """``--routes`` text of suite positions, runs of consecutive ones as ``a:b`` (``0,3,5:9``)."""
+    parts, routes, k = [], sorted(set(routes)), 0
+    while k < len(routes):
+        j = k
+        while j + 1 < len(routes) and routes[j + 1] == routes[j] + 1:
+            j += 1
+        parts.append(str(routes[k]) if j == k else f"{routes[k]}:{routes[j] + 1}")
+        k = j + 1
+    return ",".join(parts)
 
 
 def log_name(spec: RouteSpec) -> str:
@@ -116,9 +121,8 @@ def log_name(spec: RouteSpec) -> str:
 class _Route:
     """One route under way in a collection: its env, driver, labeller and open log."""
 
-    def __init__(self, spec: RouteSpec, seed: int, weather_every: int, env, agent, labeller, log: SceneLogWriter, path: Path):
-        self.spec, self.seed, self.weather_every, self.env, self.agent, self.labeller, self.log, self.path = \
-            spec, seed, weather_every, env, agent, labeller, log, path
+    def __init__(self, spec: RouteSpec, seed: int, weather_every: int, env, agent, labeller, log: SceneLogWriter):
+        self.spec, self.weather_every, self.env, self.agent, self.labeller, self.log = spec, weather_every, env, agent, labeller, log
         self.t0 = time.perf_counter()
         self.rng = np.random.default_rng(seed)
         self.mix = np.random.default_rng([seed, 1])
@@ -137,13 +141,17 @@ class _Collector:
 
         self.cfg = cfg
         self.agent = make_agent(cfg.agent, cfg.checkpoint)
-        self.slots = lockstep_slots(self.agent)
         if cfg.label is None and self.agent.observation != "none":
             raise ValueError(f"collect drives a privileged agent (observation 'none') unless the expert labels its drives (label 'expert'); "
                              f"{cfg.agent!r} needs {self.agent.observation!r}")
         self.envs: dict = {}
         self.open: set[_Route] = set()
         """The routes whose logs are open."""
+
+    @property
+    def slots(self) -> int:
+        """Routes driven in lockstep: the driver's ``forward_batch`` for a learned one, else 1 (``lockstep_slots``)."""
+        return lockstep_slots(self.agent)
 
     def env_for(self, spec: RouteSpec, slot: int = 0):
         key = (slot, spec.traffic)
@@ -176,7 +184,7 @@ class _Collector:
             log = SceneLogWriter(path, spec.town, route, meta=meta)
         except Exception as exc:
             return _error_record(spec, exc)
-        drive = _Route(spec, seed, weather_every, env, agent, labeller, log, path)
+        drive = _Route(spec, seed, weather_every, env, agent, labeller, log)
         drive.obs = obs
         self.open.add(drive)
         try:
@@ -233,7 +241,7 @@ class _Collector:
             return None
         drive.log.close()
         self.open.discard(drive)
-        record = {"route": drive.spec.name, "file": drive.path.name, "ticks": drive.log.num_ticks, "bytes": drive.path.stat().st_size,
+        record = {"route": drive.spec.name, "file": drive.log.path.name, "ticks": drive.log.num_ticks, "bytes": drive.log.path.stat().st_size,
                   "seconds": time.perf_counter() - drive.t0, "ds": info.get("score", {}).get("ds"), "status": info.get("score", {}).get("status")}
         if drive.labeller is not None:
             record["expert_share"] = round(drive.expert_ticks / max(drive.ticks, 1), 3)
@@ -382,10 +390,8 @@ def bench_collect(agent: str, routes: list[int] | None = None, suite: str = "tra
         cfg = CollectConfig(suite=suite, routes=routes, out="unused", workers=1, agent=agent, label="expert", expert_share=0.25,
                             checkpoint=checkpoint)
         collector = _Collector(cfg)
-        if mode == "one_at_a_time":
-            if hasattr(collector.agent, "forward_batch"):
-                collector.agent.forward_batch = 1
-            collector.slots = 1
+        if mode == "one_at_a_time" and hasattr(collector.agent, "forward_batch"):
+            collector.agent.forward_batch = 1
         with tempfile.TemporaryDirectory() as tmp:
             pending = iter([(specs[i], tmp, task_seed(cfg.seed, specs[i].index, 0), cfg.weather_every) for i in routes])
             records: list[dict] = []
@@ -400,7 +406,7 @@ def bench_collect(agent: str, routes: list[int] | None = None, suite: str = "tra
     result["speedup_per_cpu_s"] = round(result["lockstep"]["ticks_per_cpu_s"] / result["one_at_a_time"]["ticks_per_cpu_s"], 2)
     command = f"cat-gym bench --collect {agent}" + (f" --suite {suite}" if suite != "train" else "")
     if routes != BENCH_COLLECT_ROUTES:
-        command += " --routes " + ",".join(str(r) for r in routes)
+        command += " --routes " + routes_text(routes)
     if checkpoint:
         command += f" --checkpoint {shlex.quote(checkpoint)}"
     if out:
