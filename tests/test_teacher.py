@@ -259,9 +259,10 @@ def test_turning_ticks_are_repeated(logs):
     np.testing.assert_array_equal(repeated[: len(ds)], everything)
     assert np.all(np.diff(repeated[len(ds): len(ds) + int(turning.sum())]) > 0), "each copy keeps tick order"
     assert with_repeated(turning, everything, 1) is everything
-    both = ds.stationary_and_turning_masks(2.0)  # one pass over the logs gives the same two masks
+    both = ds.training_masks(2.0)  # one pass over the logs gives the same three masks
     np.testing.assert_array_equal(both[0], ds.stationary_mask())
     np.testing.assert_array_equal(both[1], turning)
+    np.testing.assert_array_equal(both[2], ds.relabelled_mask())
     with pytest.raises(ValueError, match="turn_repeat"):
         TeacherTrainConfig(turn_repeat=0).resolved()
 

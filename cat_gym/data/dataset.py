@@ -307,10 +307,10 @@ class SceneLogDataset(Dataset):
         ``cat-gym collect --label expert``)."""
         return self._tick_masks(lambda log: np.full(log.num_ticks, log.has_plan))[0]
 
-    def stationary_and_turning_masks(self, lateral_m: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-        """``stationary_mask()`` and ``turning_mask(lateral_m)`` from one pass over the logs."""
-        stationary, turning = self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m))
-        return stationary, turning
+    def training_masks(self, lateral_m: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``stationary_mask()``, ``turning_mask(lateral_m)`` and ``relabelled_mask()`` from one pass over the logs."""
+        return self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m),
+                                lambda log: np.full(log.num_ticks, log.has_plan))
 
     def _tick_masks(self, *per_log: Callable[[SceneLog], np.ndarray]) -> tuple[np.ndarray, ...]:
         """For each function, its per-tick bool arrays ``f(log)`` of every log, each cut to the log's samples, joined."""

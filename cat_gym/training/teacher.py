@@ -168,11 +168,9 @@ def training_positions(cfg: SceneLogTrainConfig, train_set: SceneLogDataset):
     """(the training samples: ``PoseAugmented`` over the kept and repeated ticks of ``train_set``, how many ticks were kept)."""
     from cat_gym.data.dataset import PoseAugmented
 
-    stationary, turning = train_set.stationary_and_turning_masks(cfg.turn_lateral_m)
+    stationary, turning, relabelled = train_set.training_masks(cfg.turn_lateral_m)
     kept = thinned_indices(stationary, cfg.keep_stationary, cfg.seed)
-    train_indices = with_repeated(turning, kept, cfg.turn_repeat)
-    if cfg.dagger_repeat > 1:
-        train_indices = with_repeated(train_set.relabelled_mask(), train_indices, cfg.dagger_repeat)
+    train_indices = with_repeated(relabelled, with_repeated(turning, kept, cfg.turn_repeat), cfg.dagger_repeat)
     augmented = PoseAugmented(train_set, train_indices, fraction=cfg.pose_fraction, lateral_m=cfg.pose_lateral_m, yaw_deg=cfg.pose_yaw_deg,
                               seed=cfg.seed, lead_back=cfg.pose_lead_back, speed_dropout=cfg.speed_dropout)
     return augmented, len(kept)
