@@ -25,7 +25,8 @@ def test_the_dry_run_lists_the_steps_left_and_the_rows_that_wait(folders, capsys
     shutil.copyfile(ROOT / "results/canonical/expert_longest6.json", folders / "canonical/expert_longest6.json")
     assert paper.run_paper(argparse.Namespace(table="table1", dry_run=True, out=str(folders / "out"))) == 0
     text = capsys.readouterr().out
-    assert "15 rows, 1 done" in text
+    assert "16 rows, 1 done" in text
+    assert "--checkpoint policies/checkpoints/cat_cpu_dagger.pt" in text  # the DAgger student: shipped, evaluated, not trained
     assert "cat-gym train rl --out" in text
     # the teacher rows evaluate the shipped teachers (the basic one is what the LBC-like row distils): none is trained again
     assert "cat-gym train teacher" not in text

@@ -296,6 +296,7 @@ def test_training_distils_the_teacher_and_writes_a_checkpoint_the_agent_loads(tr
     assert {"val_ade_m", "val_teacher_ade_m", "val_command_accuracy", "val_brake_accuracy"} <= set(history[-1])
     ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="student")
     assert ckpt["data"]["teacher_sha256"] and ckpt["command"].startswith("cat-gym train student")
+    assert ckpt["data"]["teacher"] == "policies/checkpoints/teacher_cpu_full.pt"  # the shipped teacher, no machine's folders
     model, _ = load_student(f"{cfg.out}/best.pt")
     assert model.cfg.encoder_width == SMALL["encoder_width"]
 

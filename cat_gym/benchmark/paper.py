@@ -130,6 +130,9 @@ TABLES: dict[str, list[Row]] = {
         # the shipped LBC-like checkpoint is this row's (results/lbc/README.md)
         Row("lbc", "LBC-like", None, "lbc", "policies/checkpoints/lbc_cpu.pt"),
         *[_student(name, label, paper) for name, (label, paper) in STUDENT_ROWS.items()],
+        # the shipped CaT student after two DAgger rounds (results/student/README.md): more training and on-policy data than
+        # the other rows, so a row of its own beside them, not in their place
+        Row("cat_dagger", "CaT + two DAgger rounds", None, "cat", "policies/checkpoints/cat_cpu_dagger.pt"),
     ],
     "table2": [
         Row("teacher_full", "Teacher (full BEV)", None, "teacher", open_loop=True),

@@ -33,6 +33,7 @@ The student's config and task on the one trainer (``cat_gym.training.trainer``):
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from cat_gym.training.config import command_line, preset_reference
@@ -176,6 +177,16 @@ def teacher_path(cfg: StudentTrainConfig) -> str:
     return str(shipped_teacher(cfg.ROWS[cfg.ablation].get("teacher_bev", "full")))
 
 
+def shown_path(path: str) -> str:
+    """``path`` as a checkpoint records it: relative to the project's root when it lies inside it (the shipped teachers),
+    else as given, so that no machine's folders end up in a shipped file."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def student_config(cfg: StudentTrainConfig, teacher_cfg):
     from policies.student.model import StudentConfig
 
@@ -245,7 +256,7 @@ class StudentTask:
                 "train_logs": [p.name for p in train_paths], "val_logs": [p.name for p in val_paths],
                 "train_samples": len(train_set), "train_samples_kept": kept, "train_positions": len(train_data),
                 "val_samples": len(val_set), "data": str(cfg.data), "val_data": cfg.val_data,
-                "teacher": teacher_path(cfg), "teacher_sha256": self.teacher_sha256}
+                "teacher": shown_path(teacher_path(cfg)), "teacher_sha256": self.teacher_sha256}
         return train_data, val_set, data
 
     def outputs(self, model, batch) -> tuple[dict[str, Any], dict[str, Any]]:
