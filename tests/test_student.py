@@ -391,3 +391,20 @@ def test_the_shipped_cat_checkpoint_drives_a_quick_route_to_its_end(tmp_path):
     results = evaluate(EvalConfig(agent="cat", suite="quick", routes=[3], out=str(tmp_path / "ev"), agent_kwargs=ONE_ROUTE), progress=False)
     record = results["routes"][0]
     assert record["status"] == "completed" and record["rc"] == 100.0 and record["ds"] >= 80.0, record
+
+
+def test_the_shipped_dagger_student_is_the_shipped_students_model_trained_on_with_on_policy_logs():
+    """policies/checkpoints/cat_cpu_dagger.pt (results/student/README.md, first section): the row ``cat_dagger``."""
+    from policies.student.agent import SHIPPED_CHECKPOINT
+
+    dagger = load_checkpoint(SHIPPED_CHECKPOINT.with_name("cat_cpu_dagger.pt"), "student")
+    shipped = load_checkpoint(SHIPPED_CHECKPOINT, "student")
+    assert dagger["model_config"] == shipped["model_config"]
+    command = dagger["command"]
+    assert command.startswith("cat-gym train student") and "--init " in command and "--dagger-repeat 4" in command
+    assert "data/dagger_cat1" in dagger["data"]["data"] and "data/dagger_cat2" in dagger["data"]["data"]
+    assert dagger["data"]["teacher"] == "policies/checkpoints/teacher_cpu_full.pt"
+    assert dagger["data"]["teacher_sha256"] == shipped["data"]["teacher_sha256"]
+    model, _ = load_student(str(SHIPPED_CHECKPOINT.with_name("cat_cpu_dagger.pt")))
+    assert not any(torch.equal(a, b) for a, b in zip(model.state_dict().values(), load_student(str(SHIPPED_CHECKPOINT))[0].state_dict().values())
+                   if a.is_floating_point() and a.numel() > 100)
