@@ -105,12 +105,13 @@ def test_dagger_collection_logs_the_experts_plan_where_the_teacher_drove(tmp_pat
 
 
 def test_a_learned_driver_collects_routes_in_lockstep_with_the_logs_of_one_at_a_time(tmp_path):
-    # the teacher drives both routes at once (one forward pass per tick for the two), then route 1 alone
+    # the teacher drives route 0 (172 m) beside route 3 (247 m, so route 0 spends all its ticks in shared passes), one
+    # forward pass per tick for the two, then route 0 alone
     cfg = dict(suite="quick", workers=1, agent="teacher", label="expert", expert_share=0.25)
-    together = collect(CollectConfig(routes=[0, 1], out=str(tmp_path / "together"), **cfg), progress=False)
-    alone = collect(CollectConfig(routes=[1], out=str(tmp_path / "alone"), **cfg), progress=False)
+    together = collect(CollectConfig(routes=[0, 3], out=str(tmp_path / "together"), **cfg), progress=False)
+    alone = collect(CollectConfig(routes=[0], out=str(tmp_path / "alone"), **cfg), progress=False)
     assert together["routes_written"] == 2 and alone["routes_written"] == 1, (together, alone)
-    name = "0001_Town02.h5"
+    name = "0000_Town02.h5"
     assert (tmp_path / "together" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes()
 
 
