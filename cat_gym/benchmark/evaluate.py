@@ -347,12 +347,7 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
         raise ValueError(f"workers must be >= 1, got {cfg.workers}")
     if cfg.backend not in BACKENDS:
         raise ValueError(f"backend={cfg.backend!r} is invalid: expected one of {BACKENDS}")
-    specs = get_suite(cfg.suite)
-    if cfg.routes is not None:
-        bad = [i for i in cfg.routes if not 0 <= i < len(specs)]
-        if bad:
-            raise ValueError(f"route positions {bad} are outside suite {cfg.suite!r} (0..{len(specs) - 1})")
-        specs = tuple(specs[i] for i in cfg.routes)
+    specs = get_suite(cfg.suite, cfg.routes)
     from policies.agents import make_agent
 
     agent = make_agent(cfg.agent, cfg.checkpoint, cfg.agent_kwargs)  # a bad name or checkpoint fails here, not in every worker

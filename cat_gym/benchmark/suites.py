@@ -205,8 +205,15 @@ def _suite(name: str) -> tuple[RouteSpec, ...]:
     return tuple(builders[name]())
 
 
-def get_suite(name: str) -> tuple[RouteSpec, ...]:
-    """The routes of a suite; ValueError lists the suites."""
+def get_suite(name: str, routes: list[int] | None = None) -> tuple[RouteSpec, ...]:
+    """The routes of a suite, or only those at the positions ``routes`` (in that order); ValueError lists the suites,
+    or names the positions outside the suite."""
     if name not in SUITE_NAMES:
         raise ValueError(f"unknown suite {name!r}; valid suites: {', '.join(SUITE_NAMES)}")
-    return _suite(name)
+    specs = _suite(name)
+    if routes is None:
+        return specs
+    bad = [i for i in routes if not 0 <= i < len(specs)]
+    if bad:
+        raise ValueError(f"route positions {bad} are outside suite {name!r} (0..{len(specs) - 1})")
+    return tuple(specs[i] for i in routes)

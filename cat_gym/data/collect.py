@@ -257,6 +257,11 @@ class _Collector:
             self.open.clear()
 
 
+def _task(cfg: CollectConfig, spec: RouteSpec, out: str) -> tuple:
+    """What ``_Collector.start`` takes for one route: its spec, the folder of its log, its seed and the weather period."""
+    return spec, out, task_seed(cfg.seed, spec.index, 0), cfg.weather_every
+
+
 def _error_record(spec: RouteSpec, exc: BaseException) -> dict:
     return {"route": spec.name, "error": f"{type(exc).__name__}: {exc}", "ticks": 0, "bytes": 0, "seconds": 0.0}
 
@@ -310,18 +315,13 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     """Write the scene logs of a suite into ``cfg.out`` (resumable); returns the totals."""
-    specs = get_suite(cfg.suite)
-    if cfg.routes is not None:
-        bad = [i for i in cfg.routes if not 0 <= i < len(specs)]
-        if bad:
-            raise ValueError(f"route positions {bad} are outside suite {cfg.suite!r} (0..{len(specs) - 1})")
-        specs = tuple(specs[i] for i in cfg.routes)
+    specs = get_suite(cfg.suite, cfg.routes)
     cfg.check()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob("*.partial"):  # left by a killed collection: that route runs again
         stale.unlink(missing_ok=True)
-    todo = [(spec, str(out), task_seed(cfg.seed, spec.index, 0), cfg.weather_every) for spec in specs if not (out / log_name(spec)).exists()]
+    todo = [_task(cfg, spec, str(out)) for spec in specs if not (out / log_name(spec)).exists()]
     done: list[dict] = []
     bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"collect {cfg.suite}", unit="route", disable=not progress)
     start = time.perf_counter()
@@ -380,10 +380,7 @@ def bench_collect(agent: str, routes: list[int] | None = None, suite: str = "tra
     if routes is None and suite != "train":
         raise ValueError(f"bench_collect's default routes are train routes: name the routes of suite {suite!r}")
     routes = list(BENCH_COLLECT_ROUTES if routes is None else routes)
-    specs = get_suite(suite)
-    bad = [i for i in routes if not 0 <= i < len(specs)]
-    if bad:
-        raise ValueError(f"route positions {bad} are outside suite {suite!r} (0..{len(specs) - 1})")
+    specs = get_suite(suite, routes)
     torch.set_num_threads(1)
     result: dict = {"agent": agent, "suite": suite, "routes": routes, "checkpoint": checkpoint}
     for mode in ("lockstep", "one_at_a_time"):
@@ -393,7 +390,7 @@ def bench_collect(agent: str, routes: list[int] | None = None, suite: str = "tra
         if mode == "one_at_a_time" and hasattr(collector.agent, "forward_batch"):
             collector.agent.forward_batch = 1
         with tempfile.TemporaryDirectory() as tmp:
-            pending = iter([(specs[i], tmp, task_seed(cfg.seed, specs[i].index, 0), cfg.weather_every) for i in routes])
+            pending = iter([_task(cfg, spec, tmp) for spec in specs])
             records: list[dict] = []
             bar = tqdm(total=len(routes), desc=f"bench collect {agent} {mode}", unit="route", disable=not progress)
             t0, c0 = time.perf_counter(), time.process_time()

@@ -83,6 +83,11 @@ def split_by_route(paths_or_folder: str | os.PathLike | Iterable[str | os.PathLi
     return sorted(p for i, p in enumerate(paths) if i not in val), sorted(p for i, p in enumerate(paths) if i in val)
 
 
+def _relabelled_ticks(log: SceneLog) -> np.ndarray:
+    """(num_ticks,) bool: every tick of a log another agent drove and the expert labelled (``SceneLog.has_plan``), else none."""
+    return np.full(log.num_ticks, log.has_plan)
+
+
 class SceneLogDataset(Dataset):
     """All ticks of a set of scene logs as samples, rendered on the fly.
 
@@ -305,12 +310,11 @@ class SceneLogDataset(Dataset):
     def relabelled_mask(self) -> np.ndarray:
         """(len(self),) bool: samples of logs another agent drove and the expert labelled (``SceneLog.has_plan``:
         ``cat-gym collect --label expert``)."""
-        return self._tick_masks(lambda log: np.full(log.num_ticks, log.has_plan))[0]
+        return self._tick_masks(_relabelled_ticks)[0]
 
     def training_masks(self, lateral_m: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``stationary_mask()``, ``turning_mask(lateral_m)`` and ``relabelled_mask()`` from one pass over the logs."""
-        return self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m),
-                                lambda log: np.full(log.num_ticks, log.has_plan))
+        return self._tick_masks(SceneLog.stationary, lambda log: log.turning(lateral_m=lateral_m), _relabelled_ticks)
 
     def _tick_masks(self, *per_log: Callable[[SceneLog], np.ndarray]) -> tuple[np.ndarray, ...]:
         """For each function, its per-tick bool arrays ``f(log)`` of every log, each cut to the log's samples, joined."""
