@@ -200,8 +200,14 @@ def test_train_resume_and_drive(tmp_path, monkeypatch):
         train_rl(RLTrainConfig(steps=192, **{**small, "gamma": 0.9}), progress=False)
     from baselines.rl_expert.export import export
 
-    slim = export(out / "best.zip", tmp_path / "slim.zip")
-    assert slim.stat().st_size < 0.5 * (out / "best.zip").stat().st_size
+    slim = export(out / "last.zip", tmp_path / "slim.zip")
+    assert slim.stat().st_size < 0.5 * (out / "last.zip").stat().st_size
+    # a new run from the export continues its step count; its curve starts with the export's weights (at the first step)
+    grown = {**small, "out": str(tmp_path / "grown"), "init": str(slim)}
+    with pytest.raises(ValueError, match="other settings: gamma 0.99"):
+        train_rl(RLTrainConfig(steps=192, **{**grown, "gamma": 0.9}), progress=False)
+    summary = train_rl(RLTrainConfig(steps=192, **grown), progress=False)
+    assert summary["steps"] == 192 and [c["steps"] for c in summary["curve"]] == [130, 192]
     agent = RLExpertAgent(checkpoint=str(slim))
     results = evaluate(EvalConfig(agent="rl_expert", suite="quick", routes=[0], checkpoint=str(slim), out=str(tmp_path / "ev")),
                        progress=False)

@@ -103,9 +103,12 @@ class RLTrainConfig(PresetConfig):
     """Seed of the network, the envs' routes and traffic, and PPO's sampling."""
     fresh: bool = False
     """Start over even if out holds a run."""
+    init: str | None = None
+    """A `cat-gym train rl` zip (a run's or the shipped export) that a new run starts from: its weights and step
+    count, Adam afresh; its settings must be this run's, the run-only fields aside."""
 
     SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = RL_SCHEDULE_PRESETS
-    RUN_ONLY: ClassVar[tuple[str, ...]] = ("out", "steps", "val_every", "val_routes_per_town", "workers", "threads", "fresh")
+    RUN_ONLY: ClassVar[tuple[str, ...]] = ("out", "steps", "val_every", "val_routes_per_town", "workers", "threads", "fresh", "init")
     """Fields a resumed run may change."""
 
     def check(self) -> None:

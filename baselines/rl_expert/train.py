@@ -13,6 +13,9 @@
   a rollout's episodes that ended so, ``val/ds``, ``val/rc``, ``val/is``, ``perf/steps_per_s``), ``run.json`` (the config) and ``summary.json``.
 * Resume: rerunning the same command continues from ``last.zip`` (PPO's step count, weights
   and optimiser; the rollout in progress is collected again), to ``cfg.steps`` in total.
+* Init: a new run with ``cfg.init`` starts from that zip's weights and step count (Adam
+  afresh); its settings must be the zip's, and its curve starts with a validation of
+  the zip's weights when their step count falls on ``cfg.val_every``.
 * Validation: every ``cfg.val_every`` steps ``cat-gym evaluate --agent rl_expert`` drives the
   held-out train routes (``val_positions``) with the leaderboard's rules (no RL endings).
 """
@@ -22,7 +25,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -212,6 +215,21 @@ def _positions(cfg: RLTrainConfig) -> list[int]:
     return val_positions(cfg.val_routes_per_town)
 
 
+def check_init(cfg: RLTrainConfig) -> None:
+    """Raise ValueError unless ``cfg.init`` is a ``cat-gym train rl`` zip trained with ``cfg``'s settings (run-only
+    fields aside): a run continues a network and a PPO schedule, it does not change them."""
+    from baselines.rl_expert.agent import load_rl_expert
+
+    _, meta = load_rl_expert(cfg.init)
+    known = {f.name for f in fields(RLTrainConfig)}
+    previous = RLTrainConfig(**{k: v for k, v in meta.get("config", {}).items() if k in known}).resolved()
+    ours, theirs = cfg.identity(), previous.identity()
+    differ = sorted(k for k in ours if json.dumps(ours[k]) != json.dumps(theirs[k]))
+    if differ:
+        raise ValueError(f"--init {cfg.init} was trained with other settings: "
+                         + ", ".join(f"{k} {theirs[k]!r} (here {ours[k]!r})" for k in differ))
+
+
 def train_command(cfg: RLTrainConfig) -> str:
     from cat_gym.training.config import command_line
 
@@ -233,6 +251,8 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
         shutil.rmtree(out / "val", ignore_errors=True)
         shutil.rmtree(out / "tensorboard", ignore_errors=True)
     resume = last.is_file()
+    if cfg.init and not resume:
+        check_init(cfg)
     if resume:
         previous = json.loads(run_path.read_text()).get("identity") if run_path.is_file() else None
         if not cfg.matches(previous):
@@ -245,11 +265,11 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
     env = make_vec_env(cfg)
     started = time.perf_counter()
     try:
-        if resume:
+        if resume or cfg.init:
             algorithm = PPO
             if cfg.exploration_coef > 0:
                 from baselines.rl_expert.exploration import RoachPPO as algorithm
-            model = algorithm.load(str(last), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
+            model = algorithm.load(str(last if resume else cfg.init), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
             model.cat_gym["config"] = asdict(cfg)
         else:
             model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
