@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -423,7 +424,7 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
     np.testing.assert_allclose(stop.info["waypoints"][:, 0], np.arange(1.0, 11.0), atol=1e-5)  # the plan still says go
     assert TeacherAgent(checkpoint=stop_path, brake_threshold=None).act(None, obs)[1] > 0.0  # the classifier ignored
     standing = dict(obs, speed=np.array([0.0], np.float32))
-    agent = TeacherAgent(checkpoint=stop_path)
+    agent = TeacherAgent(checkpoint=stop_path, forward_batch=1)  # (one sample a pass: its plan is the same whatever it sees)
     accel = [agent.act(None, standing)[1] for _ in range(250)]  # 25 s standing: past the 20 s creep wait
     assert max(accel[:195]) == -1.0 and max(accel) > 0.0, "the shared creep rule frees a car its classifier keeps stopped"
     with pytest.raises(ValueError, match="brake_threshold"):
@@ -431,9 +432,12 @@ def test_the_brake_classifier_stops_the_agent_whatever_the_waypoints_say(tmp_pat
 
 
 def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path):
+    """The guard's stops on hand-drawn BEVs, from models that plan the same whatever they see (one sample a forward pass)."""
     from cat_gym.presets import bev_ego_offset_px
     from cat_gym.world.kinematics import EGO_LENGTH_M
     from policies.bev_guard import PEDESTRIAN_ZONE, corridor_slices
+
+    Rules = functools.partial(TeacherRulesAgent, forward_batch=1)
 
     go_path = _straight_ahead_checkpoint(tmp_path / "go.pt")
     stop_path = _straight_ahead_checkpoint(tmp_path / "stop.pt", brake=True)  # the classifier always says stop
@@ -446,58 +450,58 @@ def test_the_guard_holds_the_agent_for_a_pedestrian_or_a_red_line_ahead(tmp_path
     red["bev"][1, rows, cols] = 255  # the route crosses the line
     green["bev"][14, rows, cols] = 80
     green["bev"][1, rows, cols] = 255
-    guarded = TeacherRulesAgent(checkpoint=go_path, guard=True)
+    guarded = Rules(checkpoint=go_path, guard=True)
     for case, reason in ((obs, None), (green, None), (off_route, None), (pedestrian, "pedestrian"), (red, "red_light")):
         accel = guarded.act(None, case)[1]
         assert guarded.info["guard"] == reason
         assert (accel == -1.0) == (reason is not None)
-    assert TeacherRulesAgent(checkpoint=go_path, guard=False).act(None, pedestrian)[1] > 0.0  # no guard
-    assert TeacherAgent(checkpoint=go_path).act(None, pedestrian)[1] > 0.0  # the model alone reads no rule
-    assert TeacherRulesAgent(checkpoint=go_path).guard is not None  # on by default
-    only_red = TeacherRulesAgent(checkpoint=go_path, guard={"red_lights": {}})
+    assert Rules(checkpoint=go_path, guard=False).act(None, pedestrian)[1] > 0.0  # no guard
+    assert TeacherAgent(checkpoint=go_path, forward_batch=1).act(None, pedestrian)[1] > 0.0  # the model alone reads no rule
+    assert Rules(checkpoint=go_path).guard is not None  # on by default
+    only_red = Rules(checkpoint=go_path, guard={"red_lights": {}})
     assert only_red.act(None, pedestrian)[1] > 0.0 and only_red.act(None, red)[1] == -1.0
-    short = TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
+    short = Rules(checkpoint=go_path, guard={"pedestrians": {"ahead_m": 0.3}})
     assert short.act(None, pedestrian)[1] > 0.0  # the pedestrian is beyond a 0.3 m corridor
     # the guard's stop (a hold, or by default at red lines a pause): a classifier that says stop no longer
     # creeps over the red line; once the line goes, a pause has counted the 25 s stood, a hold has not
     standing = dict(red, speed=np.array([0.0], np.float32))
     cleared = dict(standing, bev=obs["bev"])
     for pauses, creeps_at_once in (((), False), (["red_light"], True)):  # (the default pauses at red lines)
-        agent = TeacherRulesAgent(checkpoint=stop_path, guard=True, guard_pauses=pauses)
+        agent = Rules(checkpoint=stop_path, guard=True, guard_pauses=pauses)
         assert max(agent.act(None, standing)[1] for _ in range(250)) == -1.0
         assert (agent.act(None, cleared)[1] > 0.0) == creeps_at_once
     with pytest.raises(ValueError, match="guard_pauses"):
-        TeacherRulesAgent(checkpoint=go_path, guard_pauses=["red"])
+        Rules(checkpoint=go_path, guard_pauses=["red"])
     # a vehicle just ahead stops only a creep
     vehicle = dict(standing, bev=obs["bev"].copy())
     vehicle["bev"][6, rows, cols] = 255
     for guard, creeps in ((True, True), (False, True), ({"vehicles": {}}, False)):
-        agent = TeacherRulesAgent(checkpoint=stop_path, guard=guard)
+        agent = Rules(checkpoint=stop_path, guard=guard)
         assert (max(agent.act(None, vehicle)[1] for _ in range(250)) > 0.0) == creeps
-    assert TeacherRulesAgent(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
+    assert Rules(checkpoint=go_path, guard={"vehicles": {}}).act(None, dict(vehicle, speed=np.array([2.0], np.float32)))[1] > 0.0
     # a vehicle within stopping distance of a moving ego is a plain brake (vehicles_ahead, watched by default)
     moving_vehicle = dict(vehicle, speed=np.array([3.0], np.float32))
-    ahead = TeacherRulesAgent(checkpoint=go_path)
+    ahead = Rules(checkpoint=go_path)
     assert ahead.act(None, moving_vehicle)[1] == -1.0 and ahead.info["guard"] == "vehicle_ahead"
-    assert TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
+    assert Rules(checkpoint=go_path, guard={"pedestrians": {}, "red_lights": {}}).act(None, moving_vehicle)[1] > 0.0
     # a pedestrian just beside the path ahead of the front corner (pedestrian_beside, watched by default) is a stop
     corner = dict(standing, bev=obs["bev"].copy())
     corner_rows, _ = corridor_slices(96, 2.5, bev_ego_offset_px(96), 2.6, 3.2, 1.0)
     corner["bev"][10, corner_rows, 50:52] = 255  # pedestrians_t0, the columns 1.0 and 1.4 m to the ego's right
-    with_pedestrians = TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
+    with_pedestrians = Rules(checkpoint=go_path, guard={"pedestrians_beside": {}})  # (the corridor would see it first)
     assert max(with_pedestrians.act(None, corner)[1] for _ in range(250)) == -1.0 and with_pedestrians.info["guard"] == "pedestrian_beside"
-    assert TeacherRulesAgent(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
+    assert Rules(checkpoint=go_path).guard.pedestrians_beside == PEDESTRIAN_ZONE  # watched by default
     # by default a pause: once the pedestrian has gone, the 25 s stood have counted towards the creep
     for kwargs, creeps_at_once in (({"guard_pauses": ["red_light"]}, False), ({}, True)):
-        agent = TeacherRulesAgent(checkpoint=stop_path, guard={"pedestrians_beside": {}}, **kwargs)
+        agent = Rules(checkpoint=stop_path, guard={"pedestrians_beside": {}}, **kwargs)
         assert max(agent.act(None, corner)[1] for _ in range(250)) == -1.0 and agent.info["guard"] == "pedestrian_beside"
         assert (agent.act(None, dict(corner, bev=obs["bev"]))[1] > 0.0) == creeps_at_once
-    assert TeacherRulesAgent(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
+    assert Rules(checkpoint=go_path, guard={"pedestrians": {}}).guard.pedestrians_beside is None  # not unless named
     for bad in ({"pedestrian": {}}, {"pedestrians": 2.0}, {"pedestrians": {"far_m": 1.0}}, {"red_lights": {"ahead_m": -1.0}}, "yes",
                 {"beside": {}}, {"pedestrians_beside": {"step_m": 0.0}},
                 {"pedestrians_beside": {"ahead_m": 1.0}}):
         with pytest.raises(ValueError):
-            TeacherRulesAgent(checkpoint=go_path, guard=bad)
+            Rules(checkpoint=go_path, guard=bad)
 
 
 def test_the_route_keeper_steers_a_plan_that_strays_from_the_route_back_towards_it(tmp_path):
