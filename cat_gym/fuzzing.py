@@ -33,7 +33,7 @@ from cat_gym.envs.settings import TRAFFIC_LEVELS
 from cat_gym.envs.multi import MULTI_ENV_ID
 from cat_gym.registration import ENVIRONMENTS, make_env
 from cat_gym.presets import PRESETS
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 from cat_gym.world.towns import TOWN_NAMES
 from cat_gym.world.weather import WEATHER_NAMES
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, LIGHT_VALUES
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_NAMES, BEV_CHANNEL_PRESETS, LIGHT_VALUES
 from cat_gym.world.kinematics import EGO_LENGTH_M, EGO_WIDTH_M
 from cat_gym.world.state import LIGHT_RED
 
@@ -102,7 +102,7 @@ def route_channel(bev_channels: str) -> int | None:
 
 
 def ego_pixel(size_px: int, ego_offset_px: int) -> tuple[float, float]:
-    """(row, col) of the ego centre in pixel-centre coordinates (``cat_gym.sensors.bev``)."""
+    """(row, col) of the ego centre in pixel-centre coordinates (``cat_gym.sensors.bev_layout``)."""
     return size_px - ego_offset_px - 0.5, size_px / 2.0 - 0.5
 
 

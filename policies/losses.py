@@ -155,7 +155,7 @@ def bev_segmentation(bev: torch.Tensor, channels: tuple[int, ...], grid: int) ->
     """(B, grid, grid) int64 ground-truth classes (``policies.student.model.SEG_CLASSES``) of a BEV batch.
 
     ``bev``: (B, C, S, S) uint8 of the channel set whose full-BEV indices are ``channels``
-    (``cat_gym.sensors.bev.BEV_CHANNEL_PRESETS``). Each pixel takes the highest-priority class
+    (``cat_gym.sensors.bev_layout.BEV_CHANNEL_PRESETS``). Each pixel takes the highest-priority class
     its channels show (road, lane marking, route, green light, red or yellow light, vehicle,
     pedestrian; a class whose channel the set lacks never appears), and each cell of the grid
     the highest class among its pixels, so a pedestrian smaller than a cell still marks it."""

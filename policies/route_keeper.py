@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import ROUTE_WIDTH_M
+from cat_gym.sensors.bev_layout import ROUTE_WIDTH_M
 from policies.bev_guard import ego_pixel, route_channel
 
 

@@ -57,7 +57,7 @@ import torch
 from torch import nn
 
 from cat_gym.presets import PRESETS
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 from policies.config_checks import check_known_fields, check_positive_ints
 from policies.resnet import RESNET_BLOCKS, STEMS, ResNet
 

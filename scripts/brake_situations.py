@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     import torch
 
     from cat_gym.data.dataset import SceneLogDataset
-    from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+    from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
     from cat_gym.training.common import load_checkpoint
     from policies.losses import BRAKE_TARGET_MPS
 

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from cat_gym.sensors import BEV_CHANNEL_PRESETS, BevRenderer, colorize_bev
-from cat_gym.sensors.bev import LIGHT_VALUES, bicycle_forecast, static_layers
+from cat_gym.sensors.bev import bicycle_forecast
+from cat_gym.sensors.bev_layout import LIGHT_VALUES
+from cat_gym.sensors.bev_static import static_layers
 from cat_gym.sensors.colorize import ATTENTION_RGB
 from cat_gym.world.geometry import box_corners, world_to_ego
 from cat_gym.world.kinematics import rollout, yaw_rate_to_steer
@@ -477,16 +479,16 @@ def test_colorize(renderer):
 def test_the_static_raster_cache_is_bounded(monkeypatch):
     """A process building BEVs at many resolutions (found fuzzing: workers grew past 5 GB) keeps only the
     rasters that fit STATIC_CACHE_BYTES, the most recently used."""
-    from cat_gym.sensors import bev
+    from cat_gym.sensors import bev_static
     from cat_gym.world.towns import load_town
 
     town = load_town("Town02")
-    monkeypatch.setattr(bev, "_STATIC_CACHE", type(bev._STATIC_CACHE)())
-    first = bev.static_layers(town, 2.0)
-    monkeypatch.setattr(bev, "STATIC_CACHE_BYTES", 3 * bev._layers_bytes(first))
+    monkeypatch.setattr(bev_static, "_STATIC_CACHE", type(bev_static._STATIC_CACHE)())
+    first = bev_static.static_layers(town, 2.0)
+    monkeypatch.setattr(bev_static, "STATIC_CACHE_BYTES", 3 * bev_static._layers_bytes(first))
     for ppm in (2.0, 2.5, 3.0, 3.5, 4.0, 2.0):
-        bev.static_layers(town, ppm)
-    total = sum(bev._layers_bytes(v) for v in bev._STATIC_CACHE.values())
-    assert total <= bev.STATIC_CACHE_BYTES or len(bev._STATIC_CACHE) == 1
-    assert list(bev._STATIC_CACHE)[-1][1] == 2.0, "the last one used is kept"
-    assert bev.static_layers(town, 2.0) is bev._STATIC_CACHE[list(bev._STATIC_CACHE)[-1]]
+        bev_static.static_layers(town, ppm)
+    total = sum(bev_static._layers_bytes(v) for v in bev_static._STATIC_CACHE.values())
+    assert total <= bev_static.STATIC_CACHE_BYTES or len(bev_static._STATIC_CACHE) == 1
+    assert list(bev_static._STATIC_CACHE)[-1][1] == 2.0, "the last one used is kept"
+    assert bev_static.static_layers(town, 2.0) is bev_static._STATIC_CACHE[list(bev_static._STATIC_CACHE)[-1]]

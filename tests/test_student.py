@@ -228,7 +228,7 @@ def test_keypoints_find_the_peak_and_chamfer_measures_the_sets_distance():
 
 
 def test_segmentation_classes_of_a_hand_made_bev():
-    from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+    from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 
     bev = torch.zeros(1, 21, 96, 96, dtype=torch.uint8)
     bev[0, 0, :, 40:56] = 255  # road

@@ -52,7 +52,7 @@ def figure_bev_channels(path: Path, route: int = 1) -> str:
     import matplotlib.pyplot as plt
 
     from cat_gym.benchmark.suites import get_suite
-    from cat_gym.sensors.bev import BEV_CHANNEL_NAMES
+    from cat_gym.sensors.bev_layout import BEV_CHANNEL_NAMES
     from cat_gym.sensors.colorize import colorize_bev
     from policies.agents import load_agent
 

@@ -25,7 +25,8 @@ from torch.utils.data import Dataset
 
 from cat_gym.data.scene_log import DRIVER_LABELS, WAYPOINT_COUNT, WAYPOINT_SPACING_TICKS, SceneLog
 from cat_gym.presets import PRESETS, bev_ego_offset_px
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
+from cat_gym.sensors.bev import BevRenderer
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 from cat_gym.sensors.camera import CAMERA_NAMES, CameraRenderer, check_rig
 from cat_gym.world.geometry import ego_to_world, world_to_ego
 from cat_gym.world.towns import load_town

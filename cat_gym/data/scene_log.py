@@ -79,7 +79,7 @@ from typing import TYPE_CHECKING, Any
 import h5py
 import numpy as np
 
-from cat_gym.sensors.bev import ROUTE_MAX_POINTS
+from cat_gym.sensors.bev_layout import ROUTE_MAX_POINTS
 from cat_gym.world.geometry import ego_to_world, world_to_ego
 from cat_gym.world.routes import Route
 from cat_gym.world.state import DT_S, Snapshot

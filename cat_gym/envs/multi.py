@@ -19,7 +19,8 @@ from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.settings import EnvSettings, parse_settings
 from cat_gym.presets import bev_ego_offset_px
 from cat_gym.envs.urban import PEDESTRIANS, REGULAR_VEHICLE_FRACTION, TRAINING_ROUTES_PER_TOWN, check_action
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS, BevRenderer
+from cat_gym.sensors.bev import BevRenderer
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 from cat_gym.sensors.colorize import colorize_bev
 from cat_gym.world.geometry import world_to_ego
 from cat_gym.world.routes import GoalPlanner, Route, RouteTracker, training_route

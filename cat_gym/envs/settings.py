@@ -10,7 +10,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 from cat_gym.presets import PRESETS
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 from cat_gym.world.towns import TOWN_NAMES
 from cat_gym.world.weather import WEATHER_NAMES, split_weather
 

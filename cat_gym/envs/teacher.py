@@ -79,7 +79,7 @@ class CatUrbanTeacherEnv(CatUrbanEnv):
 
     def _observation_spaces(self) -> dict[str, spaces.Space]:
         s = self.settings
-        from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+        from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 
         channels = len(BEV_CHANNEL_PRESETS[s.bev_channels])
         out = {"bev": spaces.Box(0, 255, shape=(channels, s.bev_size, s.bev_size), dtype=np.uint8)}

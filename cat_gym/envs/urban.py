@@ -19,7 +19,8 @@ from cat_gym.envs.reward import RoachReward
 from cat_gym.envs.scenarios import ScenarioRunner
 from cat_gym.envs.settings import EnvSettings, parse_settings
 from cat_gym.presets import bev_ego_offset_px
-from cat_gym.sensors.bev import ROUTE_MAX_POINTS, BevRenderer
+from cat_gym.sensors.bev import BevRenderer
+from cat_gym.sensors.bev_layout import ROUTE_MAX_POINTS
 from cat_gym.sensors.camera import CAMERA_NAMES, Camera, CameraRenderer, make_rig
 from cat_gym.sensors.colorize import colorize_bev
 from cat_gym.sensors.weather_look import weather_look

@@ -1,40 +1,19 @@
 """Privileged bird's-eye-view (BEV) renderer, the teacher's input (DESIGN section 4).
 
-The BEV is a stack of 0/255 masks (lights and lane marks use grey levels) in the
-current ego frame: ``H = W = size_px`` pixels at ``pixels_per_meter``, the ego centre
-at the horizontal centre, ``ego_offset_px`` above the bottom edge, facing up (ego x
-forward is up in the image, ego y left is left). Channel order (fixed):
+The channels, their order and the pixel geometry are ``cat_gym.sensors.bev_layout``'s;
+the town-sized static rasters are ``cat_gym.sensors.bev_static``'s.
 
-===== ==================================================================
-0     drivable road (every lane: centre line +- width / 2)
-1     desired route (polyline of the dense route ahead, ``ROUTE_WIDTH_M`` wide)
-2     lane markings (255 solid, 120 broken; junction connectors have none)
-3-6   vehicles at t = -1.5, -1.0, -0.5, 0 s (boxes x1; the ego is not drawn)
-7-10  pedestrians at the same times (boxes x2, half extent at least 0.8 m)
-11-14 stop lines at the same times (green 80, yellow 170, red 255)
-15-19 vehicle forecasts at t = +0.5 ... +2.5 s (kinematic bicycle model)
-20    entity attention: the current boxes of actors, and the red stop lines, that
-      the ego's own bicycle rollout meets
-===== ==================================================================
-
-Pixel geometry: pixel ``(row, col)`` has its centre at image coordinates
-``(row, col)``; the ego centre sits at ``(size - ego_offset - 0.5, size / 2 - 0.5)``,
-so an ego-frame point ``(x, y)`` maps to ``row = size - ego_offset - 0.5 - ppm x``,
-``col = size / 2 - 0.5 - ppm y``. A box covers the pixels whose centres lie in it.
-
-Speed. The static layers are rasterised once per (town, pixels_per_meter) into a
-town-sized image (road and lane marks packed into one code per pixel) shared by
-every renderer of the process, and cropped per step with one nearest-neighbour
-``cv2.warpAffine`` straight into the output (IPP does the warp: its rounding is its
-own, so it is not redone by hand). Everything else (clearing the output, unpacking
-the crop, the route, frame changes, culling, bicycle rollouts, attention tests,
-rasterising boxes and stop lines) happens in one call of a compiled numba kernel:
-per-box numpy or ``cv2.fillPoly`` calls each cost microseconds, and ``fillPoly``
-fills with the even-odd rule, so overlapping boxes drawn in one call would cancel
-where they overlap. The kernel writes the exact union of the boxes (their maximum,
-for stop lines of different colours). Its helpers are compiled without numba's
-reference counting (``_nrt=False``; they allocate nothing): counting the arrays
-passed to each call would cost more than drawing most boxes.
+Speed. The static layers are rasterised once per (town, pixels_per_meter) and cropped
+per step with one nearest-neighbour ``cv2.warpAffine`` straight into the output (IPP
+does the warp: its rounding is its own, so it is not redone by hand). Everything else
+(clearing the output, unpacking the crop, the route, frame changes, culling, bicycle
+rollouts, attention tests, rasterising boxes and stop lines) happens in one call of a
+compiled numba kernel: per-box numpy or ``cv2.fillPoly`` calls each cost microseconds,
+and ``fillPoly`` fills with the even-odd rule, so overlapping boxes drawn in one call
+would cancel where they overlap. The kernel writes the exact union of the boxes (their
+maximum, for stop lines of different colours). Its helpers are compiled without numba's
+reference counting (``_nrt=False``; they allocate nothing): counting the arrays passed
+to each call would cost more than drawing most boxes.
 
 The renderer is a pure function of (town, history, route): it keeps no state
 between calls, so rendering a scene log reproduces the live observations bit-exactly.
@@ -42,84 +21,29 @@ between calls, so rendering a scene log reproduces the live observations bit-exa
 
 from __future__ import annotations
 
-import hashlib
 import math
-from collections import OrderedDict
-from dataclasses import dataclass
 from typing import Sequence
 
 import cv2
 import numpy as np
 from numba import njit
 
-from cat_gym.world.queries import rects_overlap as _boxes_overlap
-from cat_gym.world.state import DT_S, LIGHT_RED, MARK_BROKEN, MARK_SOLID, PEDESTRIAN_RADIUS_M, Snapshot, TownMap
-
-BEV_CHANNEL_NAMES = (
-    "road",
-    "route",
-    "lane_markings",
-    "vehicles_t-1.5",
-    "vehicles_t-1.0",
-    "vehicles_t-0.5",
-    "vehicles_t0",
-    "pedestrians_t-1.5",
-    "pedestrians_t-1.0",
-    "pedestrians_t-0.5",
-    "pedestrians_t0",
-    "lights_t-1.5",
-    "lights_t-1.0",
-    "lights_t-0.5",
-    "lights_t0",
-    "forecast_t+0.5",
-    "forecast_t+1.0",
-    "forecast_t+1.5",
-    "forecast_t+2.0",
-    "forecast_t+2.5",
-    "attention",
+from cat_gym.sensors.bev_layout import (
+    ATTENTION_SWEEP_S,
+    BEV_CHANNEL_PRESETS,
+    FORECAST_TIMES_S,
+    HISTORY_INDICES,
+    LIGHT_VALUES,
+    PEDESTRIAN_HALF_EXTENT_M,
+    ROUTE_MAX_POINTS,
+    ROUTE_WIDTH_M,
+    STOP_LINE_WIDTH_M,
 )
-"""Name of each channel of the full BEV, in order."""
-
-BEV_CHANNEL_PRESETS = {
-    "basic": (0, 2, 6, 10, 14),
-    "history": tuple(range(15)),
-    "forecast": tuple(range(20)),
-    "full": tuple(range(21)),
-}
-"""``bev_channels`` presets: the full-BEV channel indices each one keeps, in order."""
-
-HISTORY_INDICES = (-16, -11, -6, -1)
-"""Snapshots of the history frames (t = -1.5, -1.0, -0.5, 0 s at 10 Hz), Roach's choice."""
-FORECAST_TIMES_S = (0.5, 1.0, 1.5, 2.0, 2.5)
-"""Times of the forecast channels 15-19."""
-ATTENTION_SWEEP_S = 1.0
-"""Over this first part of its rollout the ego also meets actors' current boxes."""
-
-ROUTE_WIDTH_M = 3.0
-ROUTE_MAX_POINTS = 80
-"""At most this many route points (1 m apart) are drawn, as Roach does."""
-LANE_MARK_WIDTH_M = 0.3
-BROKEN_MARK_PERIOD_M = 6.0
-"""A broken marking is painted over the first half of every period."""
-STOP_LINE_WIDTH_M = 1.0
-PEDESTRIAN_BOX_SCALE = 2.0
-PEDESTRIAN_MIN_HALF_EXTENT_M = 0.8
-PEDESTRIAN_HALF_EXTENT_M = max(PEDESTRIAN_MIN_HALF_EXTENT_M, PEDESTRIAN_BOX_SCALE * PEDESTRIAN_RADIUS_M)
-"""Half extent of a pedestrian's BEV box: its radius x2, at least 0.8 m (Roach)."""
-LIGHT_VALUES = (80, 170, 255)
-"""Pixel value of a stop line by light state (LIGHT_GREEN, LIGHT_YELLOW, LIGHT_RED)."""
-LANE_MARK_VALUES = {MARK_BROKEN: 120, MARK_SOLID: 255}
-
-# codes of the packed static raster: bit 0 road, bits 1-7 the lane mark, unpacked as
-# road = (code & 1) * 255 and mark = (code & 0xFE) | (code >> 7), which vectorises
-_CODE_BROKEN, _CODE_SOLID = 120, 254
-assert LANE_MARK_VALUES[MARK_BROKEN] == _CODE_BROKEN and LANE_MARK_VALUES[MARK_SOLID] == _CODE_SOLID | (_CODE_SOLID >> 7)
-assert _CODE_BROKEN & 0x81 == 0
+from cat_gym.sensors.bev_static import static_layers
+from cat_gym.world.queries import rects_overlap as _boxes_overlap
+from cat_gym.world.state import DT_S, LIGHT_RED, Snapshot, TownMap
 
 _WARP_FLAGS = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
-_STATIC_MARGIN_M = 5.0
-_SHIFT = 2
-"""Fractional bits of the coordinates given to OpenCV for the static rasters (quarter pixels)."""
 _ROUTE_TOLERANCE = 0.25
 """Pixels: route points this close to the chord of their neighbours are not drawn."""
 
@@ -131,120 +55,6 @@ _SWEEP_TICKS = int(round(ATTENTION_SWEEP_S / DT_S))
 _SLOT_VEHICLES, _SLOT_PEDESTRIANS, _SLOT_LIGHTS, _SLOT_FORECAST, _SLOT_ATTENTION = 0, 4, 8, 12, 17
 _SLOT_ROAD, _SLOT_ROUTE, _SLOT_MARKS = 18, 19, 20
 _SLOT_TABLE_SIZE = 21
-
-
-# ---------------------------------------------------------------------------------
-# static layers
-
-
-@dataclass(frozen=True)
-class StaticLayers:
-    """Town-sized rasters of the static BEV channels and their placement.
-
-    A world point ``w = x + iy`` lies at town pixel ``pixels_per_meter * conj(w) +
-    origin_px`` (real part column, imaginary part row, pixel centres at integers).
-    """
-
-    road: np.ndarray
-    lane_markings: np.ndarray
-    packed: np.ndarray
-    """Both in one image, cropped with one warp: bit 0 road, the other bits the lane mark's
-    value without its lowest bit (``_CODE_BROKEN``, ``_CODE_SOLID``); see ``_clear_and_split_static``."""
-    origin_px: complex
-    pixels_per_meter: float
-
-
-_STATIC_CACHE: OrderedDict[tuple, StaticLayers] = OrderedDict()
-STATIC_CACHE_BYTES = 768 * 2**20
-"""The static rasters kept per process, least recently used dropped first (at least one): a process
-that builds BEVs at many resolutions (a sweep, the fuzzer) would otherwise keep every raster."""
-
-
-def _town_fingerprint(town: TownMap) -> str:
-    digest = hashlib.blake2b(digest_size=8)
-    lanes = (town.lane_points, town.lane_point_yaw, town.lane_point_s, town.lane_width_m, town.lane_marks, town.lane_start)
-    for array in (town.bounds,) + lanes:
-        digest.update(np.ascontiguousarray(array).tobytes())
-    return digest.hexdigest()
-
-
-def static_layers(town: TownMap, pixels_per_meter: float) -> StaticLayers:
-    """The static rasters of ``town``, built on first use and cached per process
-    (``STATIC_CACHE_BYTES`` at most, least recently used dropped first).
-
-    Keyed by the town's name, the resolution and a fingerprint of its lane geometry,
-    so two different maps that share a name (tests) never share rasters.
-    """
-    key = (town.name, float(pixels_per_meter), _town_fingerprint(town))
-    layers = _STATIC_CACHE.get(key)
-    if layers is None:
-        layers = _build_static_layers(town, float(pixels_per_meter))
-        _STATIC_CACHE[key] = layers
-        while len(_STATIC_CACHE) > 1 and sum(_layers_bytes(v) for v in _STATIC_CACHE.values()) > STATIC_CACHE_BYTES:
-            _STATIC_CACHE.popitem(last=False)
-    else:
-        _STATIC_CACHE.move_to_end(key)
-    return layers
-
-
-def _layers_bytes(layers: StaticLayers) -> int:
-    return layers.road.nbytes + layers.lane_markings.nbytes + layers.packed.nbytes
-
-
-def _lane_borders(town: TownMap, lane: int) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right border (n,) complex of one lane, world frame."""
-    part = town.lane_slice(lane)
-    points = town.lane_points[part]
-    centre = points[:, 0] + 1j * points[:, 1]
-    left_normal = 1j * np.exp(1j * town.lane_point_yaw[part])
-    half_width = 0.5 * float(town.lane_width_m[lane])
-    return centre + half_width * left_normal, centre - half_width * left_normal
-
-
-def _to_fixed(points_px: np.ndarray) -> np.ndarray:
-    """Complex pixel coordinates (...,) to OpenCV's fixed-point int32 (..., 2)."""
-    pairs = np.stack([points_px.real, points_px.imag], axis=-1)
-    return np.rint(pairs * float(1 << _SHIFT)).astype(np.int32)
-
-
-def _build_static_layers(town: TownMap, ppm: float) -> StaticLayers:
-    x_min, y_min, x_max, y_max = (float(v) for v in town.bounds)
-    x0, y0 = x_min - _STATIC_MARGIN_M, y_max + _STATIC_MARGIN_M
-    width = int(math.ceil((x_max + _STATIC_MARGIN_M - x0) * ppm)) + 1
-    height = int(math.ceil((y0 - (y_min - _STATIC_MARGIN_M)) * ppm)) + 1
-    origin = complex(-ppm * x0, ppm * y0)
-    road = np.zeros((height, width), np.uint8)
-    marks = np.zeros((height, width), np.uint8)
-
-    broken_segments, solid_lines = [], []
-    for lane in range(town.num_lanes):
-        left, right = _lane_borders(town, lane)
-        polygon = ppm * np.conj(np.concatenate([left, right[::-1]])) + origin
-        # one call per lane: fillPoly's even-odd rule would cut holes where lanes overlap
-        cv2.fillPoly(road, [_to_fixed(polygon)], 255, cv2.LINE_8, _SHIFT)
-        if town.lane_junction[lane] >= 0:
-            continue
-        s = town.lane_point_s[town.lane_slice(lane)]
-        for side, border in ((0, left), (1, right)):
-            mark = int(town.lane_marks[lane, side])
-            border_px = _to_fixed(ppm * np.conj(border) + origin)
-            if mark == MARK_SOLID:
-                solid_lines.append(border_px)
-            elif mark == MARK_BROKEN:
-                painted = np.flatnonzero(np.mod(s[:-1], BROKEN_MARK_PERIOD_M) < 0.5 * BROKEN_MARK_PERIOD_M)
-                broken_segments.append(np.stack([border_px[painted], border_px[painted + 1]], axis=1))
-    thickness = max(1, int(round(LANE_MARK_WIDTH_M * ppm)))
-    if broken_segments:
-        cv2.polylines(marks, np.concatenate(broken_segments), False, LANE_MARK_VALUES[MARK_BROKEN], thickness, cv2.LINE_8, _SHIFT)
-    if solid_lines:
-        # solid after broken: where a solid and a broken line share a border, solid wins
-        cv2.polylines(marks, solid_lines, False, LANE_MARK_VALUES[MARK_SOLID], thickness, cv2.LINE_8, _SHIFT)
-    broken, solid = LANE_MARK_VALUES[MARK_BROKEN], LANE_MARK_VALUES[MARK_SOLID]
-    packed = (road > 0).astype(np.uint8) | np.where(marks == broken, _CODE_BROKEN, 0).astype(np.uint8)
-    packed |= np.where(marks == solid, _CODE_SOLID, 0).astype(np.uint8)
-    for image in (road, marks, packed):
-        image.setflags(write=False)
-    return StaticLayers(road=road, lane_markings=marks, packed=packed, origin_px=origin, pixels_per_meter=ppm)
 
 
 # ---------------------------------------------------------------------------------

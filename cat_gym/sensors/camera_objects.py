@@ -58,9 +58,7 @@ _PROPS_CACHE: dict[tuple, TownProps] = {}
 
 def town_props(town: TownMap) -> TownProps:
     """The static boxes and lamps of ``town`` (built once per town and process)."""
-    from cat_gym.sensors.bev import _town_fingerprint
-
-    key = (town.name, _town_fingerprint(town))
+    key = (town.name, town.fingerprint())
     if key not in _PROPS_CACHE:
         _PROPS_CACHE[key] = _build_props(town)
     return _PROPS_CACHE[key]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 
 BACKGROUND_RGB = (0, 0, 0)
 ROAD_RGB = (40, 40, 40)

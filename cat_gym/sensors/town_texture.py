@@ -71,9 +71,7 @@ _CACHE: OrderedDict[tuple, TownTexture] = OrderedDict()
 
 def town_texture(town: TownMap) -> TownTexture:
     """The texture of ``town``, painted on first use (about a second) and cached."""
-    from cat_gym.sensors.bev import _town_fingerprint
-
-    key = (town.name, _town_fingerprint(town))
+    key = (town.name, town.fingerprint())
     texture = _CACHE.get(key)
     if texture is None:
         texture = _paint(town)

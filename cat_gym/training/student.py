@@ -332,7 +332,7 @@ class StudentTask:
         return terms, student, teacher
 
     def bev_indices(self) -> tuple[int, ...]:
-        from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+        from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 
         return BEV_CHANNEL_PRESETS[self.teacher_cfg.bev_channels]
 

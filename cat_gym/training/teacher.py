@@ -111,7 +111,7 @@ class TeacherTrainConfig(SceneLogTrainConfig):
 
     def check(self) -> None:
         super().check()
-        from cat_gym.sensors.bev import BEV_CHANNEL_PRESETS
+        from cat_gym.sensors.bev_layout import BEV_CHANNEL_PRESETS
 
         if self.bev_channels not in BEV_CHANNEL_PRESETS:
             raise ValueError(f"bev_channels={self.bev_channels!r} is invalid: expected one of {tuple(BEV_CHANNEL_PRESETS)}")

@@ -141,6 +141,17 @@ class TownMap:
     def num_lanes(self) -> int:
         return int(self.lane_start.shape[0])
 
+    def fingerprint(self) -> str:
+        """A digest of the bounds and the lane geometry: two maps that share a name (tests) but not their
+        lanes never share the rasters and textures cached per town."""
+        import hashlib
+
+        digest = hashlib.blake2b(digest_size=8)
+        lanes = (self.lane_points, self.lane_point_yaw, self.lane_point_s, self.lane_width_m, self.lane_marks, self.lane_start)
+        for array in (self.bounds,) + lanes:
+            digest.update(np.ascontiguousarray(array).tobytes())
+        return digest.hexdigest()
+
     def lane_slice(self, lane: int) -> slice:
         start = int(self.lane_start[lane])
         return slice(start, start + int(self.lane_num_points[lane]))

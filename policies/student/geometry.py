@@ -4,7 +4,7 @@ The BEV grid covers the teacher's BEV square (DESIGN section 2: ego at the horiz
 centre, ``bev_ego_offset_px`` above the bottom edge, facing up). Cell ``(i, j)`` of a
 ``grid x grid`` map spans BEV pixel rows ``[i s, (i + 1) s)`` and columns
 ``[j s, (j + 1) s)`` with ``s = bev_size / grid``; its centre is the ground point
-(z = 0) of the centre pixel, ego frame (``cat_gym.sensors.bev``: ``row = size - offset
+(z = 0) of the centre pixel, ego frame (``cat_gym.sensors.bev_layout``: ``row = size - offset
 - 0.5 - ppm x``, ``col = size / 2 - 0.5 - ppm y``). Projected by a camera of the rig
 (``Camera.project``, as ``env.unwrapped.cameras``) it lands at pixel ``(u, v)``; the
 student's encoder sees each image with its top ``crop_top`` rows cut, so the sampling
