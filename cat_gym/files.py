@@ -9,6 +9,21 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+"""The cat-gym checkout this runs from (the folder holding ``cat_gym/``, ``policies/``, ``results/``)."""
+
+
+def shown_path(path: str | os.PathLike, outside: str = "as_given") -> str:
+    """``path`` as a record or a caption shows it: relative to ``PROJECT_ROOT`` when it lies inside the project (the
+    shipped checkpoints), so that no machine's folders end up in a shipped file; else as given (``outside="as_given"``)
+    or its file name (``outside="name"``)."""
+    if outside not in ("as_given", "name"):
+        raise ValueError(f"outside must be 'as_given' or 'name', got {outside!r}")
+    try:
+        return Path(path).resolve().relative_to(PROJECT_ROOT).as_posix()
+    except ValueError:
+        return str(path) if outside == "as_given" else Path(path).name
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:

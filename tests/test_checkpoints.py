@@ -97,3 +97,16 @@ def test_training_refuses_a_bad_init_or_resume_checkpoint(good, tmp_path):
             trainer._resume(model, optimizer, scheduler, {"hash": "x"}, out)
     with pytest.raises(ValueError, match="another teacher model"):
         trainer._initialise(model, bad["weights of another model"][0])
+
+
+def test_recorded_paths_hold_no_machines_folders(tmp_path):
+    """A file inside the project is shown relative to its root whatever the working folder; one outside as given, or by name."""
+    from cat_gym.files import PROJECT_ROOT, shown_path
+
+    shipped = PROJECT_ROOT / "policies" / "checkpoints" / "teacher_cpu_full.pt"
+    assert shown_path(shipped) == "policies/checkpoints/teacher_cpu_full.pt"
+    assert shown_path(str(shipped), outside="name") == "policies/checkpoints/teacher_cpu_full.pt"
+    outside = tmp_path / "run" / "best.pt"
+    assert shown_path(outside) == str(outside) and shown_path(outside, outside="name") == "best.pt"
+    with pytest.raises(ValueError, match="outside"):
+        shown_path(outside, outside="relative")

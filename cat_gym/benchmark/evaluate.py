@@ -291,7 +291,8 @@ def git_commit() -> str | None:
     """The commit of the cat-gym checkout this runs from (None outside a git checkout); ``+dirty`` with uncommitted changes."""
     import subprocess
 
-    root = Path(__file__).resolve().parents[2]
+    from cat_gym.files import PROJECT_ROOT as root
+
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True, timeout=10,

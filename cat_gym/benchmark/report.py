@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from cat_gym.benchmark import paper
+from cat_gym.files import shown_path
 
 FIGURES = "figures"
 
@@ -177,12 +178,8 @@ def figure_feature_maps(path: Path, students: dict[str, Path], route: int = 1) -
         ax.set_axis_off()
     fig.tight_layout()
     _savefig(fig, path)
-    def shown(path) -> str:  # a path under the working folder as written from it, else the file's name
-        path = Path(path).resolve()
-        return str(path.relative_to(Path.cwd().resolve())) if path.is_relative_to(Path.cwd().resolve()) else path.name
-
     return ("The first distilled BEV feature map (mean |activation| over channels) of the shipped teacher and of "
-            + ", ".join(f"{label} ({shown(ckpt)})" for label, ckpt in students.items()) + f", 8 s into {spec.name} (the paper's Fig. 4).")
+            + ", ".join(f"{label} ({shown_path(ckpt, outside='name')})" for label, ckpt in students.items()) + f", 8 s into {spec.name} (the paper's Fig. 4).")
 
 
 FILMED_AGENTS = ("expert", "teacher", "rl_expert", "cat", "tcp", "bc", "lbc")

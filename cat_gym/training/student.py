@@ -33,9 +33,9 @@ The student's config and task on the one trainer (``cat_gym.training.trainer``):
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from cat_gym.files import shown_path
 from cat_gym.training.config import command_line, preset_reference
 from cat_gym.training.teacher import SceneLogTrainConfig, brake_sums, finish_brake_metrics, split_logs, training_positions
 
@@ -175,16 +175,6 @@ def teacher_path(cfg: StudentTrainConfig) -> str:
     if cfg.teacher is not None:
         return cfg.teacher
     return str(shipped_teacher(cfg.ROWS[cfg.ablation].get("teacher_bev", "full")))
-
-
-def shown_path(path: str) -> str:
-    """``path`` as a checkpoint records it: relative to the project's root when it lies inside it (the shipped teachers),
-    else as given, so that no machine's folders end up in a shipped file."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        return Path(path).resolve().relative_to(root).as_posix()
-    except ValueError:
-        return str(path)
 
 
 def student_config(cfg: StudentTrainConfig, teacher_cfg):
