@@ -88,13 +88,45 @@ def test_a_few_steps_lower_the_tcp_loss(quick_logs):
     task.close()
 
 
+def test_the_feature_loss_pulls_the_joint_feature_towards_the_rl_experts_latent(quick_logs):
+    """With ``rl_expert`` the samples also carry that expert's BEV; the target is its features extractor on that BEV and
+    its own state vector (the speed and the action of the tick before), and a few steps lower the feature term."""
+    from baselines.rl_expert.agent import SHIPPED_CHECKPOINT
+    from baselines.rl_expert.env import state_vector
+
+    torch.manual_seed(0)
+    task = TcpTask(TcpTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL, rl_expert=str(SHIPPED_CHECKPOINT),
+                                  feature_weight=1.0))  # (TCP's 0.05 moves it slowly in a few steps)
+    assert task.model_cfg.rl_latent_dim == task.rl_features.features_dim and task.loss_names[-1] == "feature"
+    batch, losses = few_steps(task, steps=45)
+    assert tuple(batch["bev"].shape[1:]) == (15, 64, 64) and "rgb_front" in batch
+    assert losses[-1]["feature"] < 0.6 * losses[0]["feature"]
+    k = 5
+    state = torch.from_numpy(state_vector(float(batch["speed"][k]), batch["previous_action"][k].numpy()))[None]
+    torch.testing.assert_close(task.rl_latent(batch)[k : k + 1], task.rl_features({"bev": batch["bev"][k : k + 1], "state": state}))
+    task.close()
+    from cat_gym.data.dataset import SceneLogDataset
+
+    logs = SceneLogDataset(quick_logs, observation="teacher", preset="cpu")
+    np.testing.assert_array_equal(logs.sample(0, 7)["previous_action"], logs.sample(0, 6)["action"])
+    assert (logs.sample(0, 0)["previous_action"] == 0).all()
+    logs.close()
+    with pytest.raises(ValueError, match="rl_expert"):
+        TcpTrainConfig(data=str(quick_logs), rl_expert="no/such.zip").resolved()
+    with pytest.raises(ValueError, match="--rl-expert"):
+        TcpTrainConfig(data=str(quick_logs), model={"rl_latent_dim": 8}).resolved()
+
+
 def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_path):
+    from baselines.rl_expert.agent import SHIPPED_CHECKPOINT
+
     cfg = TcpTrainConfig(data=str(quick_logs), out=str(tmp_path / "run"), epochs=1, samples_per_epoch=64, val_samples=32, batch_size=16,
-                         workers=0, model=SMALL)
+                         workers=0, model=SMALL, rl_expert=str(SHIPPED_CHECKPOINT))
     summary = train_tcp(cfg, progress=False)
-    assert {"train_waypoint", "train_control", "train_speed", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
+    assert {"train_waypoint", "train_control", "train_speed", "train_feature", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
     ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="tcp")
-    assert ckpt["command"].startswith("cat-gym train tcp")
+    assert ckpt["command"].startswith("cat-gym train tcp") and "--rl-expert" in ckpt["command"]
+    assert ckpt["data"]["rl_expert"] == "policies/checkpoints/rl_expert_cpu.zip" and len(ckpt["data"]["rl_expert_sha256"]) == 64
     model, _ = load_tcp(f"{cfg.out}/best.pt")
     assert model.cfg.hidden_dim == SMALL["hidden_dim"]
     agent = TcpAgent(checkpoint=f"{cfg.out}/best.pt")

@@ -18,6 +18,8 @@ WAYPOINT_STRIDE = 2
 """The trajectory branch's waypoints are every second logged waypoint (0.5 s apart, the logs' are 0.25 s)."""
 SPEED_WEIGHT = 0.05
 FUTURE_WEIGHT = 0.5
+FEATURE_WEIGHT = 0.05
+"""TCP's weight of the feature loss to the RL expert's latent."""
 
 
 def tcp_waypoints(waypoints: torch.Tensor, steps: int) -> torch.Tensor:
@@ -25,9 +27,11 @@ def tcp_waypoints(waypoints: torch.Tensor, steps: int) -> torch.Tensor:
     return waypoints[:, WAYPOINT_STRIDE - 1 :: WAYPOINT_STRIDE][:, :steps]
 
 
-def tcp_loss(out: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def tcp_loss(out: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor], rl_latent: torch.Tensor | None = None,
+             feature_weight: float = FEATURE_WEIGHT) -> dict[str, torch.Tensor]:
     """``waypoint`` (L1, metres), ``control`` (per action 0.5 x L1 of the Beta mean now, plus ``FUTURE_WEIGHT`` x the mean
-    over the future steps), ``speed`` (L1, m/s, x ``SPEED_WEIGHT`` in ``total``) and ``total``."""
+    over the future steps), ``speed`` (L1, m/s, x ``SPEED_WEIGHT`` in ``total``), with ``rl_latent`` (B, D) the RL
+    expert's latent ``feature`` (MSE of the model's ``rl_latent`` head against it, x ``feature_weight``), and ``total``."""
     steps = out["waypoints"].shape[1]
     waypoint = (out["waypoints"].float() - tcp_waypoints(batch["waypoints"], steps)).abs().mean()
     actions = action_mean(out["beta"].float())  # (B, steps, 2)
@@ -36,4 +40,10 @@ def tcp_loss(out: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor])
         future = batch["future_actions"][:, : steps - 1]
         control = control + FUTURE_WEIGHT * 0.5 * (actions[:, 1:] - future).abs().sum(2).mean()
     speed = (out["speed"].float() - batch["speed"].reshape(-1)).abs().mean()
-    return {"total": waypoint + control + SPEED_WEIGHT * speed, "waypoint": waypoint, "control": control, "speed": speed}
+    losses = {"total": waypoint + control + SPEED_WEIGHT * speed, "waypoint": waypoint, "control": control, "speed": speed}
+    if rl_latent is not None:
+        if "rl_latent" not in out:
+            raise ValueError("an RL latent to distil needs the model's rl_latent head (TcpConfig.rl_latent_dim)")
+        losses["feature"] = torch.nn.functional.mse_loss(out["rl_latent"].float(), rl_latent.float())
+        losses["total"] = losses["total"] + feature_weight * losses["feature"]
+    return losses

@@ -15,8 +15,12 @@
   step 0 is the action now, the others the actions 0.5 s apart after it.
 * **Speed head**: the current speed from the image feature alone (TCP's auxiliary task).
 
+* **RL latent head** (``rl_latent_dim`` > 0): a linear map of ``j`` onto the RL expert's
+  latent (its features extractor's output), which TCP's feature loss pulls it towards.
+
 ``forward(rgb_front, speed, goal, command)`` -> ``waypoints`` (B, steps, 2), ``beta``,
-``speed`` (B,), ``features`` (B, hidden); ``action_mean(beta)`` is the actions in [-1, 1].
+``speed`` (B,), ``features`` (B, hidden), and ``rl_latent`` (B, rl_latent_dim) with the
+head; ``action_mean(beta)`` is the actions in [-1, 1].
 """
 
 from __future__ import annotations
@@ -65,6 +69,8 @@ class TcpConfig:
     measurement_dim: int = 64
     steps: int = 4
     """Waypoints of the trajectory branch (0.5 s apart) and control steps of the control branch."""
+    rl_latent_dim: int = 0
+    """Width of the RL expert's latent that a linear head predicts from ``j`` (TCP's feature loss; 0: no head)."""
     brake_head: ClassVar[bool] = False
     """No brake classifier (the scene-log trainers ask)."""
 
@@ -75,6 +81,8 @@ class TcpConfig:
         object.__setattr__(self, "camera_rig", dict(WIDE_RIG) if self.camera_rig is None else dict(self.camera_rig))
         check_rig(self.camera_rig)
         check_positive_ints(self, ("encoder_width", "hidden_dim", "measurement_dim", "steps"))
+        if not isinstance(self.rl_latent_dim, int) or isinstance(self.rl_latent_dim, bool) or self.rl_latent_dim < 0:
+            raise ValueError(f"rl_latent_dim={self.rl_latent_dim!r} is invalid: expected an int >= 0")
         if self.steps > 4:
             raise ValueError(f"steps={self.steps} is invalid: the logs give the action now and 3 future ones (at most 4)")
         height = self.camera_size[1]
@@ -136,6 +144,7 @@ class Tcp(nn.Module):
         self.ctrl_gru = nn.GRUCell(hidden, hidden)
         self.beta_head = nn.Linear(hidden, 4)
         self.speed_head = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
+        self.latent_head = nn.Linear(hidden, cfg.rl_latent_dim) if cfg.rl_latent_dim else None
 
     def forward(self, rgb_front: torch.Tensor, speed: torch.Tensor, goal: torch.Tensor, command: torch.Tensor) -> dict[str, torch.Tensor]:
         cfg = self.cfg
@@ -166,5 +175,8 @@ class Tcp(nn.Module):
             attended = torch.einsum("bn,bnc->bc", weights, cells)
             c = self.ctrl_gru(self.ctrl_in(torch.cat([attended, meas], 1)), c)
             betas.append(F.softplus(self.beta_head(c)).view(b, 2, 2) + 1.0)
-        return {"waypoints": torch.stack(points, 1), "beta": torch.stack(betas, 1), "speed": self.speed_head(pooled).squeeze(1),
-                "features": j}
+        out = {"waypoints": torch.stack(points, 1), "beta": torch.stack(betas, 1), "speed": self.speed_head(pooled).squeeze(1),
+               "features": j}
+        if self.latent_head is not None:
+            out["rl_latent"] = self.latent_head(j)
+        return out

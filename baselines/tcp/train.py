@@ -1,20 +1,24 @@
 """``cat-gym train tcp``: the TCP-like model on the one trainer.
 
 Data: the teacher's scene-log sampling (``SceneLogTrainConfig``) rendered as the front camera
-of ``TcpConfig``'s wide rig, with ``pose_fraction`` 0 by default (a displaced pose would need
+of ``TcpConfig``'s wide rig (with ``rl_expert``, also as that RL expert's BEV), with ``pose_fraction`` 0 by default (a displaced pose would need
 the expert's actions from that pose, which the logs do not hold: its waypoints lead back,
 its actions would not) and ``speed_dropout`` 0 (the speed is the speed head's label); only
 expert drives (a log driven by another agent holds that agent's actions). Loss:
-``baselines.tcp.losses.tcp_loss``. Validation: the loss terms, ADE / FDE of the 4 waypoints
-against the logged ones, and the L1 of the action now.
+``baselines.tcp.losses.tcp_loss``; with ``rl_expert`` (a ``cat-gym train rl`` zip) also TCP's
+feature loss: the model's ``rl_latent`` head against the frozen RL expert's latent (its features
+extractor on its BEV and its state: the speed and the logged action of the tick before).
+Validation: the loss terms, ADE / FDE of the 4 waypoints against the logged ones, and the L1 of
+the action now.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
-from cat_gym.training.config import train_command_line
+from cat_gym.training.config import check_number, train_command_line
 from cat_gym.training.student import StudentTrainConfig
 from cat_gym.training.teacher import SceneLogTrainConfig, TeacherTask
 
@@ -35,6 +39,11 @@ class TcpTrainConfig(SceneLogTrainConfig):
     feeds it)."""
     model: dict | None = None
     """Fields of baselines.tcp.model.TcpConfig to change from the preset's, as JSON (e.g. {"hidden_dim": 64})."""
+    rl_expert: str | None = None
+    """A `cat-gym train rl` zip whose latent the joint feature learns to predict (TCP's feature loss), from the RL expert's
+    BEV rendered from the logs; None: no feature loss."""
+    feature_weight: float = 0.05
+    """Weight of the feature loss (TCP: 0.05)."""
 
     SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
         # TCP: 60 epochs, Adam 1e-4 halved at epoch 30, batch 32
@@ -48,13 +57,18 @@ class TcpTrainConfig(SceneLogTrainConfig):
         super().check()
         if self.model is not None and not isinstance(self.model, dict):
             raise ValueError(f"model must be a dict of tcp settings, got {self.model!r}")
+        check_number("feature_weight", self.feature_weight, above=0.0)
+        if self.rl_expert is not None and not Path(self.rl_expert).is_file():
+            raise ValueError(f"rl_expert: no RL expert zip at {self.rl_expert} (make one with `cat-gym train rl`)")
+        if "rl_latent_dim" in (self.model or {}):
+            raise ValueError("rl_latent_dim is the RL expert's latent width: give --rl-expert instead")
         model_config(self)
 
 
-def model_config(cfg: TcpTrainConfig):
+def model_config(cfg: TcpTrainConfig, rl_latent_dim: int = 0):
     from baselines.tcp.model import TcpConfig
 
-    return TcpConfig.from_preset(cfg.preset, **(cfg.model or {}))
+    return TcpConfig.from_preset(cfg.preset, **(cfg.model or {}), rl_latent_dim=rl_latent_dim)
 
 
 class TcpTask(TeacherTask):
@@ -63,12 +77,38 @@ class TcpTask(TeacherTask):
     kind = KIND
 
     def __init__(self, cfg: TcpTrainConfig):
-        super().__init__(cfg)
-        self.loss_names = ("total", "waypoint", "control", "speed")
+        self.rl_features, self.rl_env_settings, self.rl_sha256 = None, None, None
+        if cfg.rl_expert is not None:
+            from baselines.rl_expert.agent import load_rl_expert
+            from cat_gym.benchmark.evaluate import file_sha256
 
-    @staticmethod
-    def build_model_config(cfg):
-        return model_config(cfg)
+            rl_model, meta = load_rl_expert(cfg.rl_expert)
+            self.rl_features = rl_model.policy.features_extractor.eval().requires_grad_(False)
+            self.rl_env_settings, self.rl_sha256 = dict(meta["env_settings"]), file_sha256(cfg.rl_expert)
+        super().__init__(cfg)
+        self.loss_names = ("total", "waypoint", "control", "speed") + (("feature",) if self.rl_features is not None else ())
+
+    def build_model_config(self, cfg):
+        return model_config(cfg, self.rl_features.features_dim if self.rl_features is not None else 0)
+
+    def dataset_settings(self) -> dict[str, Any]:
+        """The front camera, and with an RL expert its BEV (``observation="both"``)."""
+        settings = self.model_cfg.dataset_settings()
+        if self.rl_env_settings is not None:
+            settings.update(observation="both", **self.rl_env_settings)
+        return settings
+
+    def rl_latent(self, batch) -> Any:
+        """The frozen RL expert's latent of each sample (None without one)."""
+        if self.rl_features is None:
+            return None
+        import torch
+
+        from baselines.rl_expert.config import SPEED_SCALE_MPS
+
+        state = torch.cat([batch["speed"].reshape(-1, 1).float() / SPEED_SCALE_MPS, batch["previous_action"].float()], 1)
+        with torch.no_grad():
+            return self.rl_features({"bev": batch["bev"], "state": state}).float()
 
     def datasets(self):
         train, val, data = super().datasets()
@@ -79,6 +119,10 @@ class TcpTask(TeacherTask):
                     raise ValueError(f"{log.path} was driven by another agent with the expert as labeller: its actions are not the "
                                      "expert's, which the control branch learns; train tcp on expert drives (cat-gym collect)")
             dataset.close()  # forked workers should not inherit open files
+        if self.rl_features is not None:
+            from cat_gym.files import shown_path
+
+            data.update(rl_expert=shown_path(self.cfg.rl_expert), rl_expert_sha256=self.rl_sha256)
         return train, val, data
 
     def build_model(self):
@@ -92,7 +136,7 @@ class TcpTask(TeacherTask):
     def loss(self, model, batch, epoch: float):
         from baselines.tcp.losses import tcp_loss
 
-        return tcp_loss(self.forward(model, batch), batch)
+        return tcp_loss(self.forward(model, batch), batch, self.rl_latent(batch), self.cfg.feature_weight)
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
         from baselines.tcp.losses import tcp_loss, tcp_waypoints
@@ -100,7 +144,7 @@ class TcpTask(TeacherTask):
         from cat_gym.benchmark.open_loop import displacement_errors
 
         out = self.forward(model, batch)
-        losses = tcp_loss(out, batch)
+        losses = tcp_loss(out, batch, self.rl_latent(batch), self.cfg.feature_weight)
         n = int(batch["command"].shape[0])
         ade, fde = displacement_errors(out["waypoints"].float(), tcp_waypoints(batch["waypoints"], self.model_cfg.steps))
         action_l1 = (action_mean(out["beta"].float())[:, 0] - batch["action"]).abs().mean(1)

@@ -113,7 +113,8 @@ class SceneLogDataset(Dataset):
     (C, H, W); ``rgb_*`` uint8 (3, H, W); ``goal`` float32 (2,); ``command`` int64 ();
     ``speed`` float32 (1,)) and the labels ``waypoints`` float32 (10, 2) (the ego's
     own future positions, ego frame, 0.25 s apart), ``waypoints_valid`` bool (),
-    ``action`` float32 (2,) (chosen at this tick), ``future_actions`` float32 (3, 2) (the
+    ``action`` float32 (2,) (chosen at this tick), ``previous_action`` float32 (2,) (chosen at the tick before, zeros at
+    the first: the RL expert's state input), ``future_actions`` float32 (3, 2) (the
     actions of the logged drive 0.5, 1.0 and 1.5 s later, held at the log's last action;
     a displaced pose does not change them), ``control`` float32 (3,)
     ``[throttle, steer, brake]`` and every extra label of the logs (float32). Logs
@@ -292,6 +293,7 @@ class SceneLogDataset(Dataset):
         out["waypoints"] = log.waypoints(t, from_pose=pose, lead_back=lead_back)
         out["waypoints_valid"] = log.valid_waypoints(t)
         out["action"] = log.action(t)
+        out["previous_action"] = log.action(t - 1) if t > 0 else np.zeros(2, np.float32)
         last = max(len(log) - 2, 0)  # the last tick has no action
         out["future_actions"] = np.nan_to_num(np.stack([log.action(min(t + k * FUTURE_ACTION_TICKS, last))
                                                         for k in range(1, FUTURE_ACTIONS + 1)]))

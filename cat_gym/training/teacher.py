@@ -196,6 +196,10 @@ class TeacherTask:
     def model_config(self) -> dict[str, Any]:
         return self.model_cfg.as_dict()
 
+    def dataset_settings(self) -> dict[str, Any]:
+        """``SceneLogDataset`` keyword arguments of the samples: the model's observation (a task that reads more overrides this)."""
+        return self.model_cfg.dataset_settings()
+
     def build_model(self) -> torch.nn.Module:
         from policies.teacher import Teacher
 
@@ -209,7 +213,7 @@ class TeacherTask:
 
         cfg, model_cfg = self.cfg, self.model_cfg
         train_paths, val_paths = split_logs(cfg)
-        dataset_kw = {**model_cfg.dataset_settings(), "require_valid_waypoints": True}
+        dataset_kw = {**self.dataset_settings(), "require_valid_waypoints": True}
         train_set = SceneLogDataset(train_paths, **dataset_kw, in_memory=True)
         val_full = SceneLogDataset(val_paths, **dataset_kw)
         self._sets = [train_set, val_full]
