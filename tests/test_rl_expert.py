@@ -206,6 +206,8 @@ def test_train_resume_and_drive(tmp_path, monkeypatch):
     grown = {**small, "out": str(tmp_path / "grown"), "init": str(slim)}
     with pytest.raises(ValueError, match="other settings: gamma 0.99"):
         train_rl(RLTrainConfig(steps=192, **{**grown, "gamma": 0.9}), progress=False)
+    with pytest.raises(ValueError, match="128 steps already"):
+        train_rl(RLTrainConfig(steps=128, **grown), progress=False)
     summary = train_rl(RLTrainConfig(steps=192, **grown), progress=False)
     assert summary["steps"] == 192 and [c["steps"] for c in summary["curve"]] == [130, 192]
     agent = RLExpertAgent(checkpoint=str(slim))

@@ -88,6 +88,18 @@ def test_a_few_steps_lower_the_tcp_loss(quick_logs):
     task.close()
 
 
+def test_a_tcp_checkpoint_made_before_the_latent_head_starts_a_run():
+    """The shipped checkpoint predates rl_latent_dim and feature_weight: it holds their defaults, so it may --init a run."""
+    from cat_gym.training.common import config_differences, field_defaults
+
+    ckpt = load_checkpoint("policies/checkpoints/tcp_cpu.pt", kind="tcp")
+    assert "rl_latent_dim" not in ckpt["model_config"] and "feature_weight" not in ckpt["train_config"]["identity"]
+    task = TcpTask(TcpTrainConfig(data="unused", preset=ckpt["train_config"]["preset"]))
+    assert config_differences(ckpt["model_config"], task.model_config(), field_defaults(task.model_cfg)) == []
+    assert config_differences(ckpt["model_config"], task.model_config()) == ["rl_latent_dim: None -> 0"]
+    assert config_differences({}, {"a": 1}, {"a": 1}) == [] and config_differences({}, {"a": 2}, {"a": 1}) == ["a: None -> 2"]
+
+
 def test_the_feature_loss_pulls_the_joint_feature_towards_the_rl_experts_latent(quick_logs):
     """With ``rl_expert`` the samples also carry that expert's BEV; the target is its features extractor on that BEV and
     its own state vector (the speed and the action of the tick before), and a few steps lower the feature term."""
@@ -118,15 +130,22 @@ def test_the_feature_loss_pulls_the_joint_feature_towards_the_rl_experts_latent(
 
 
 def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp_path):
-    from baselines.rl_expert.agent import SHIPPED_CHECKPOINT
+    import shutil
 
+    from baselines.rl_expert.agent import SHIPPED_CHECKPOINT
+    from baselines.rl_expert.export import export
+
+    rl_zip = shutil.copyfile(SHIPPED_CHECKPOINT, tmp_path / "rl.zip")
     cfg = TcpTrainConfig(data=str(quick_logs), out=str(tmp_path / "run"), epochs=1, samples_per_epoch=64, val_samples=32, batch_size=16,
-                         workers=0, model=SMALL, rl_expert=str(SHIPPED_CHECKPOINT))
+                         workers=0, model=SMALL, rl_expert=str(rl_zip))
     summary = train_tcp(cfg, progress=False)
     assert {"train_waypoint", "train_control", "train_speed", "train_feature", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
     ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="tcp")
     assert ckpt["command"].startswith("cat-gym train tcp") and "--rl-expert" in ckpt["command"]
-    assert ckpt["data"]["rl_expert"] == "policies/checkpoints/rl_expert_cpu.zip" and len(ckpt["data"]["rl_expert_sha256"]) == 64
+    assert ckpt["data"]["rl_expert"] == str(rl_zip) and len(ckpt["data"]["rl_expert_sha256"]) == 64
+    export(SHIPPED_CHECKPOINT, rl_zip)  # the same weights written again: another file under the run's path
+    with pytest.raises(ValueError, match="rl_expert_sha256"):
+        train_tcp(TcpTrainConfig(**{**cfg.__dict__, "epochs": 2}), progress=False)
     model, _ = load_tcp(f"{cfg.out}/best.pt")
     assert model.cfg.hidden_dim == SMALL["hidden_dim"]
     agent = TcpAgent(checkpoint=f"{cfg.out}/best.pt")

@@ -220,7 +220,9 @@ def check_init(cfg: RLTrainConfig) -> None:
     fields aside): a run continues a network and a PPO schedule, it does not change them."""
     from baselines.rl_expert.agent import load_rl_expert
 
-    _, meta = load_rl_expert(cfg.init)
+    model, meta = load_rl_expert(cfg.init)
+    if model.num_timesteps >= cfg.steps:
+        raise ValueError(f"--init {cfg.init} has trained {model.num_timesteps:,} steps already: give --steps above that")
     known = {f.name for f in fields(RLTrainConfig)}
     previous = RLTrainConfig(**{k: v for k, v in meta.get("config", {}).items() if k in known}).resolved()
     ours, theirs = cfg.identity(), previous.identity()
@@ -271,6 +273,9 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
                 from baselines.rl_expert.exploration import RoachPPO as algorithm
             model = algorithm.load(str(last if resume else cfg.init), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
             model.cat_gym["config"] = asdict(cfg)
+            if not resume:  # a new run from --init: Adam afresh, whether the zip holds its moments (a run's) or not (an export)
+                policy = model.policy
+                policy.optimizer = type(policy.optimizer)(policy.parameters(), **policy.optimizer.defaults)
         else:
             model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
         steps0 = int(model.num_timesteps)

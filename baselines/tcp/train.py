@@ -77,6 +77,7 @@ class TcpTask(TeacherTask):
     kind = KIND
 
     def __init__(self, cfg: TcpTrainConfig):
+        cfg = cfg.resolved()  # (its checks first: a missing zip is a ValueError)
         self.rl_features, self.rl_env_settings, self.rl_sha256 = None, None, None
         if cfg.rl_expert is not None:
             from baselines.rl_expert.agent import load_rl_expert
@@ -107,7 +108,7 @@ class TcpTask(TeacherTask):
         from baselines.rl_expert.config import SPEED_SCALE_MPS
 
         state = torch.cat([batch["speed"].reshape(-1, 1).float() / SPEED_SCALE_MPS, batch["previous_action"].float()], 1)
-        with torch.no_grad():
+        with torch.no_grad(), torch.autocast("cpu", enabled=False):  # the target in fp32 under a bf16 run
             return self.rl_features({"bev": batch["bev"], "state": state}).float()
 
     def datasets(self):

@@ -121,7 +121,8 @@ DROVE_LABEL = "expert_drove"
 """Extra label () of such a log: 1 where the expert's action was applied, 0 where the agent's was."""
 DRIVER_LABELS = (PLAN_LABEL, DROVE_LABEL)
 """Labels that say who drove and what the expert planned: a dataset may mix logs with and without them."""
-RESERVED_LABEL_NAMES = ("bev", "rgb_left", "rgb_front", "rgb_right", "goal", "command", "speed", "waypoints", "waypoints_valid", "action", "future_actions", "control")
+RESERVED_LABEL_NAMES = ("bev", "rgb_left", "rgb_front", "rgb_right", "goal", "command", "speed", "waypoints", "waypoints_valid", "action",
+                        "previous_action", "future_actions", "control")
 """Keys of a dataset sample that extra labels must not take."""
 _ROUTE_FIELDS = {"points": np.float64, "yaw": np.float64, "lane": np.int32, "command": np.int8, "goal_index": np.int64}
 

@@ -23,6 +23,7 @@ weights no longer match their recorded digest (changed after it was written).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -217,17 +218,28 @@ def evenly_spaced(size: int, count: int | None, chunk: int = 1) -> list[int]:
     return sorted(set(idx.tolist()))[:count]
 
 
-def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
-    """``key: saved -> current`` for each key whose value differs (lists and tuples compare equal)."""
+def config_differences(saved: Mapping[str, Any], current: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> list[str]:
+    """``key: saved -> current`` for each key whose value differs (lists and tuples compare equal). A key that ``saved``
+    lacks and whose current value is its entry in ``defaults`` is no difference: a setting added since, at its default."""
 
     def plain(value: Any) -> Any:
         return json.loads(json.dumps(value))
 
+    defaults = defaults or {}
     out = []
     for key in sorted(set(saved) | set(current)):
+        if key not in saved and key in defaults and plain(current.get(key)) == plain(defaults[key]):
+            continue
         if plain(saved.get(key)) != plain(current.get(key)):
             out.append(f"{key}: {saved.get(key)!r} -> {current.get(key)!r}")
     return out
+
+
+def field_defaults(config: Any) -> dict[str, Any]:
+    """The default of each field of a dataclass instance (``config_differences``' ``defaults``); {} for anything else."""
+    if not dataclasses.is_dataclass(config):
+        return {}
+    return {f.name: f.default for f in dataclasses.fields(config) if f.default is not dataclasses.MISSING}
 
 
 def summary_writer(log_dir: str | os.PathLike, purge_step: int | None = None):

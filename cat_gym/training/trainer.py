@@ -44,6 +44,7 @@ from cat_gym.training.common import (
     EpochSampler,
     atomic_torch_save,
     config_differences,
+    field_defaults,
     load_checkpoint,
     make_checkpoint,
     set_threads,
@@ -107,10 +108,13 @@ class Trainer:
         if not last_path.exists() or self.cfg.fresh:
             return 0, 0, [], None
         ckpt = load_checkpoint(last_path, self.task.kind)
-        problems = config_differences(ckpt["model_config"], self.task.model_config())
-        problems += config_differences(ckpt["train_config"].get("identity", {}), self.cfg.identity())
+        problems = config_differences(ckpt["model_config"], self.task.model_config(), self._model_defaults())
+        problems += config_differences(ckpt["train_config"].get("identity", {}), self.cfg.identity(), field_defaults(self.cfg))
         if ckpt["data"]["hash"] != data["hash"]:
             problems.append(f"data: {ckpt['data']['hash']} -> {data['hash']} (other scene logs)")
+        for key in sorted(k for k in data if k.endswith("_sha256")):  # the files a run distils (a teacher, an RL expert)
+            if ckpt["data"].get(key) != data[key]:
+                problems.append(f"{key}: {ckpt['data'].get(key)} -> {data[key]} (another file)")
         if problems:
             raise ValueError(f"{out} holds a {self.task.kind} run with other settings ({'; '.join(problems)}); "
                              "use another --out, or --fresh to start over there")
@@ -119,10 +123,14 @@ class Trainer:
         scheduler.load_state_dict(ckpt["scheduler"])
         return int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"]), ckpt.get("best")
 
+    def _model_defaults(self) -> dict[str, Any]:
+        """The defaults of the task's model config fields (a checkpoint made before a field existed had its default)."""
+        return field_defaults(getattr(self.task, "model_cfg", None))
+
     def _initialise(self, model: torch.nn.Module, path: str) -> None:
         """Load the weights of checkpoint ``path`` (``TrainConfig.init``) into a new model."""
         ckpt = load_checkpoint(path, self.task.kind)
-        problems = config_differences(ckpt["model_config"], self.task.model_config())
+        problems = config_differences(ckpt["model_config"], self.task.model_config(), self._model_defaults())
         if problems:
             raise ValueError(f"init={path} holds another {self.task.kind} model ({'; '.join(problems)}): it cannot start this run")
         model.load_state_dict(ckpt["model"])
