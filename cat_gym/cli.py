@@ -8,6 +8,7 @@ import sys
 
 from cat_gym.benchmark.paper import add_parser as add_paper_parser
 from cat_gym.benchmark.report import add_parser as add_report_parser
+from cat_gym.benchmark.suites import parse_routes
 from cat_gym.benchmark.table import add_parser as add_table_parser
 from cat_gym.training.config import TRAINERS
 
@@ -90,20 +91,6 @@ def _train(args: argparse.Namespace) -> int:
     print(json.dumps(shown, indent=2))
     print(f"best checkpoint: {summary.get('best_checkpoint', summary['out'] + '/best.pt')}")
     return 0
-
-
-def parse_routes(text: str | None) -> list[int] | None:
-    """Suite positions from ``--routes`` text (``0,3,5:9``; ``a:b`` is a to b-1); None for none given."""
-    if not text:
-        return None
-    routes: list[int] = []
-    for part in text.split(","):
-        if ":" in part:
-            a, b = part.split(":")
-            routes.extend(range(int(a), int(b)))
-        else:
-            routes.append(int(part))
-    return routes
 
 
 def _collect(args: argparse.Namespace) -> int:

@@ -20,8 +20,7 @@ import numpy as np
 
 import cat_gym  # noqa: F401  (registers the envs)
 from cat_gym.benchmark.evaluate import task_seed
-from cat_gym.benchmark.suites import get_suite
-from cat_gym.cli import parse_routes
+from cat_gym.benchmark.suites import get_suite, parse_routes
 from cat_gym.world.geometry import wrap_angle
 from policies.controller import WaypointController
 from policies.expert_plan import ExpertPlan

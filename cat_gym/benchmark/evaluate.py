@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from cat_gym.benchmark.suites import RouteSpec, get_suite
+from cat_gym.benchmark.suites import RouteSpec, get_suite, routes_text
 from cat_gym.criteria.scoring import route_score_record, summarize
 from cat_gym.files import atomic_write_json
 from cat_gym.processes import run_in_slots, run_worker_processes
@@ -333,7 +333,7 @@ def results_from_records(cfg: EvalConfig, records: list[dict], meta: dict | None
 def eval_command(cfg: EvalConfig) -> str:
     """The ``cat-gym evaluate`` command line of ``cfg``."""
     return (f"cat-gym evaluate --agent {cfg.agent} --suite {cfg.suite} --repetitions {cfg.repetitions} --seed {cfg.seed}"
-            + (f" --routes {','.join(str(i) for i in cfg.routes)}" if cfg.routes else "")
+            + (f" --routes {routes_text(cfg.routes)}" if cfg.routes else "")
             + (f" --checkpoint {cfg.checkpoint}" if cfg.checkpoint else "")
             + (f" --agent-kwargs {shlex.quote(json.dumps(cfg.agent_kwargs))}" if cfg.agent_kwargs else "")
             + (" --trace" if cfg.trace else "") + (f" --backend {cfg.backend}" if cfg.backend != "local" else "")

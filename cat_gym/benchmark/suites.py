@@ -217,3 +217,33 @@ def get_suite(name: str, routes: list[int] | None = None) -> tuple[RouteSpec, ..
     if bad:
         raise ValueError(f"route positions {bad} are outside suite {name!r} (0..{len(specs) - 1})")
     return tuple(specs[i] for i in routes)
+
+
+def parse_routes(text: str | None) -> list[int] | None:
+    """Suite positions from ``--routes`` text (``0,3,5:9``; ``a:b`` is a to b-1), in the order given; None for none given."""
+    if not text:
+        return None
+    routes: list[int] = []
+    for part in text.split(","):
+        try:
+            if ":" in part:
+                a, b = part.split(":")
+                routes.extend(range(int(a), int(b)))
+            else:
+                routes.append(int(part))
+        except ValueError:
+            raise ValueError(f"--routes must be comma-separated suite positions or a:b ranges (0,3,5:9), got {text!r}") from None
+    return routes
+
+
+def routes_text(routes: list[int]) -> str:
+    """The ``--routes`` text of suite positions, in their order, each run of consecutive ascending ones as ``a:b``
+    (``[0, 3, 5, 6, 7, 8]``: ``0,3,5:9``); ``parse_routes`` reads it back to the same list."""
+    parts, k = [], 0
+    while k < len(routes):
+        j = k
+        while j + 1 < len(routes) and routes[j + 1] == routes[j] + 1:
+            j += 1
+        parts.append(str(routes[k]) if j == k else f"{routes[k]}:{routes[j] + 1}")
+        k = j + 1
+    return ",".join(parts)

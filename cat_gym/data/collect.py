@@ -32,7 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cat_gym.benchmark.evaluate import lockstep_actions, lockstep_slots, make_agent_env, task_seed
-from cat_gym.benchmark.suites import RouteSpec, get_suite
+from cat_gym.benchmark.suites import RouteSpec, get_suite, routes_text
 from cat_gym.data.scene_log import DROVE_LABEL, PLAN_LABEL, SceneLogWriter
 from cat_gym.processes import run_in_slots, run_worker_processes
 from cat_gym.world.weather import WEATHER_NAMES
@@ -100,18 +100,6 @@ def command_line(cfg: CollectConfig) -> str:
     if cfg.routes is not None:
         text += " --routes " + routes_text(cfg.routes)
     return text
-
-
-def routes_text(routes: list[int]) -> str:
-    """``--routes`` text of suite positions, runs of consecutive ones as ``a:b`` (``0,3,5:9``)."""
-    parts, routes, k = [], sorted(set(routes)), 0
-    while k < len(routes):
-        j = k
-        while j + 1 < len(routes) and routes[j + 1] == routes[j] + 1:
-            j += 1
-        parts.append(str(routes[k]) if j == k else f"{routes[k]}:{routes[j] + 1}")
-        k = j + 1
-    return ",".join(parts)
 
 
 def log_name(spec: RouteSpec) -> str:
