@@ -107,14 +107,14 @@ def log_name(spec: RouteSpec) -> str:
 
 
 class _Route:
-    """One route under way in a collection: its env, driver, labeller and open log."""
+    """One route under way in a collection: its env, driver, labeller, open log and the driver's latest observation."""
 
-    def __init__(self, spec: RouteSpec, seed: int, weather_every: int, env, agent, labeller, log: SceneLogWriter):
+    def __init__(self, spec: RouteSpec, seed: int, weather_every: int, env, agent, labeller, log: SceneLogWriter, obs):
         self.spec, self.weather_every, self.env, self.agent, self.labeller, self.log = spec, weather_every, env, agent, labeller, log
+        self.obs = obs
         self.t0 = time.perf_counter()
         self.rng = np.random.default_rng(seed)
         self.mix = np.random.default_rng([seed, 1])
-        self.obs = None
         self.ticks = self.expert_ticks = 0
         self.expert_drives = False
 
@@ -172,8 +172,7 @@ class _Collector:
             log = SceneLogWriter(path, spec.town, route, meta=meta)
         except Exception as exc:
             return _error_record(spec, exc)
-        drive = _Route(spec, seed, weather_every, env, agent, labeller, log)
-        drive.obs = obs
+        drive = _Route(spec, seed, weather_every, env, agent, labeller, log, obs)
         self.open.add(drive)
         try:
             log.append(env.unwrapped)
