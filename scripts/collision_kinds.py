@@ -7,7 +7,7 @@ Vehicle collisions (``actor`` in the ego frame: x forward, y left; heading relat
 the ego's) are sorted into:
 
 * ``lane change``: the other vehicle heads the same way (within 45 degrees) and its
-  centre lies more than 1.4 m to the side; ``moving`` when the ego drove at 0.5 m/s or
+  centre lies more than 1.4 m to the side; ``moving`` when the ego drove at ``SLOW_MPS`` or
   more all the traced seconds before, ``after a standstill`` otherwise;
 * ``opposing``: it heads more than 135 degrees against the ego;
 * ``crossing``: 45-135 degrees;
@@ -16,9 +16,9 @@ the ego's) are sorted into:
 ``creeping``: the ego never drove faster than 1.6 m/s in the traced seconds (the creep
 rule's 1 m/s, and the first metres after a stop); ``beside brake``: the teacher's guard
 said ``vehicle_beside`` at least once in them; ``the other stood``: the other vehicle moved
-slower than ``STOP_MPS``; ``the other waited for the ego``: the traffic gave it the reason
+slower than ``SLOW_MPS``; ``the other waited for the ego``: the traffic gave it the reason
 ``obstacle`` (an ego in its way). ``red_light: after a standstill``: the ego stood (under
-``STOP_MPS``) in the traced seconds before it crossed.
+``SLOW_MPS``) in the traced seconds before it crossed.
 
 Traces that log standstills (10 s or more) add where the time went:
 ``stood s`` the seconds stood in them, ``stood s: <reason>`` the part under each of the
@@ -37,8 +37,10 @@ import collections
 import json
 from pathlib import Path
 
-STOP_MPS = 0.5
-"""Slower than this (m/s), a vehicle stands."""
+SLOW_MPS = 0.5
+"""Slower than this (m/s), a vehicle counts as standing here: the ego in the seconds before an infraction, the other
+vehicle at the collision. Coarser than the trace's own standstill threshold (``cat_gym.benchmark.trace.STOP_MPS``,
+0.1 m/s, the blocked criterion's), so that the last metres of a stop count as standing too."""
 
 
 def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counter:
@@ -61,7 +63,7 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 continue
             kind = entry["infraction"]["kind"]
             counts[kind] += 1
-            if kind == "red_light" and entry["history"] and min(tick["speed"] for tick in entry["history"]) < STOP_MPS:
+            if kind == "red_light" and entry["history"] and min(tick["speed"] for tick in entry["history"]) < SLOW_MPS:
                 counts["red_light: after a standstill"] += 1
             if kind != "vehicle":
                 continue
@@ -72,7 +74,7 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
             speeds = [tick["speed"] for tick in history]
             if abs(relative) < 45.0 and abs(float(actor.get("y_m", 0.0))) > 1.4:
                 counts["vehicle: lane change"] += 1
-                counts["vehicle: lane change, moving" if min(speeds) >= 0.5 else "vehicle: lane change, after a standstill"] += 1
+                counts["vehicle: lane change, moving" if min(speeds) >= SLOW_MPS else "vehicle: lane change, after a standstill"] += 1
             elif abs(relative) > 135.0:
                 counts["vehicle: opposing"] += 1
             elif abs(relative) > 45.0:
@@ -81,7 +83,7 @@ def kinds(path: Path, repetitions: set[int] | None = None) -> collections.Counte
                 counts["vehicle: same way, ahead or behind"] += 1
             if max(speeds) < 1.6:
                 counts["vehicle: creeping"] += 1
-            if float(actor.get("speed", 1.0)) < STOP_MPS:
+            if float(actor.get("speed", 1.0)) < SLOW_MPS:
                 counts["vehicle: the other stood"] += 1
             if actor.get("why") == "obstacle":
                 counts["vehicle: the other waited for the ego"] += 1
