@@ -77,6 +77,14 @@ def test_the_loss_is_zero_for_a_perfect_prediction():
     assert float(losses["total"]) == pytest.approx(0.0, abs=1e-5)
     off = {**perfect, "speed": torch.tensor([5.0])}
     assert float(tcp_loss(off, batch)["speed"]) == pytest.approx(1.0)
+    # the RL terms: zero for the expert's own latent and value, each weighted into the total
+    latent, value = torch.tensor([[1.0, -2.0]]), torch.tensor([30.0])
+    with_rl = {**perfect, "rl_latent": latent, "rl_value": value}
+    assert float(tcp_loss(with_rl, batch, latent, 0.05, value, 0.001)["total"]) == pytest.approx(0.0, abs=1e-5)
+    losses = tcp_loss({**with_rl, "rl_value": torch.tensor([20.0])}, batch, latent, 0.05, value, 0.001)
+    assert float(losses["value"]) == pytest.approx(100.0) and float(losses["total"]) == pytest.approx(0.1, abs=1e-5)
+    with pytest.raises(ValueError, match="rl_value head"):
+        tcp_loss(perfect, batch, rl_value=value)
 
 
 def test_a_few_steps_lower_the_tcp_loss(quick_logs):
@@ -100,22 +108,26 @@ def test_a_tcp_checkpoint_made_before_the_latent_head_starts_a_run():
     assert config_differences({}, {"a": 1}, {"a": 1}) == [] and config_differences({}, {"a": 2}, {"a": 1}) == ["a: None -> 2"]
 
 
-def test_the_feature_loss_pulls_the_joint_feature_towards_the_rl_experts_latent(quick_logs):
-    """With ``rl_expert`` the samples also carry that expert's BEV; the target is its features extractor on that BEV and
-    its own state vector (the speed and the action of the tick before), and a few steps lower the feature term."""
+def test_the_feature_and_value_losses_pull_the_joint_feature_towards_the_rl_experts(quick_logs):
+    """With ``rl_expert`` the samples also carry that expert's BEV; the targets are its features extractor and its critic on
+    that BEV and its own state vector (the speed and the action of the tick before), and a few steps lower both terms."""
     from baselines.rl_expert.agent import SHIPPED_CHECKPOINT
     from baselines.rl_expert.env import state_vector
 
     torch.manual_seed(0)
     task = TcpTask(TcpTrainConfig(data=str(quick_logs), out="unused", workers=0, model=SMALL, rl_expert=str(SHIPPED_CHECKPOINT),
-                                  feature_weight=1.0))  # (TCP's 0.05 moves it slowly in a few steps)
-    assert task.model_cfg.rl_latent_dim == task.rl_features.features_dim and task.loss_names[-1] == "feature"
+                                  feature_weight=1.0, value_weight=0.01))  # (TCP's 0.05 and 0.001 move them slowly in a few steps)
+    assert task.model_cfg.rl_latent_dim == task.rl_features.features_dim and task.loss_names[-2:] == ("feature", "value")
     batch, losses = few_steps(task, steps=45)
     assert tuple(batch["bev"].shape[1:]) == (15, 64, 64) and "rgb_front" in batch
-    assert losses[-1]["feature"] < 0.6 * losses[0]["feature"]
+    assert losses[-1]["feature"] < 0.6 * losses[0]["feature"] and losses[-1]["value"] < 0.85 * losses[0]["value"]
     k = 5
     state = torch.from_numpy(state_vector(float(batch["speed"][k]), batch["previous_action"][k].numpy()))[None]
-    torch.testing.assert_close(task.rl_latent(batch)[k : k + 1], task.rl_features({"bev": batch["bev"][k : k + 1], "state": state}))
+    latent, value = task.rl_targets(batch)
+    torch.testing.assert_close(latent[k : k + 1], task.rl_features({"bev": batch["bev"][k : k + 1], "state": state}))
+    # the value is the expert's own critic, as its PPO updates compute it (SB3's evaluate_actions)
+    expected, _, _ = task.rl_policy.evaluate_actions({"bev": batch["bev"][k : k + 1], "state": state}, torch.zeros(1, 2))
+    torch.testing.assert_close(value[k : k + 1], expected.reshape(1))
     task.close()
     from cat_gym.data.dataset import SceneLogDataset
 
@@ -139,7 +151,7 @@ def test_a_tcp_run_writes_a_checkpoint_that_drives_a_quick_route(quick_logs, tmp
     cfg = TcpTrainConfig(data=str(quick_logs), out=str(tmp_path / "run"), epochs=1, samples_per_epoch=64, val_samples=32, batch_size=16,
                          workers=0, model=SMALL, rl_expert=str(rl_zip))
     summary = train_tcp(cfg, progress=False)
-    assert {"train_waypoint", "train_control", "train_speed", "train_feature", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
+    assert {"train_waypoint", "train_control", "train_speed", "train_feature", "train_value", "val_ade_m", "val_action_l1"} <= set(summary["history"][0])
     ckpt = load_checkpoint(f"{cfg.out}/best.pt", kind="tcp")
     assert ckpt["command"].startswith("cat-gym train tcp") and "--rl-expert" in ckpt["command"]
     assert ckpt["data"]["rl_expert"] == str(rl_zip) and len(ckpt["data"]["rl_expert_sha256"]) == 64

@@ -20,6 +20,8 @@ SPEED_WEIGHT = 0.05
 FUTURE_WEIGHT = 0.5
 FEATURE_WEIGHT = 0.05
 """TCP's weight of the feature loss to the RL expert's latent."""
+VALUE_WEIGHT = 0.001
+"""TCP's weight of the value loss to the RL expert's value."""
 
 
 def tcp_waypoints(waypoints: torch.Tensor, steps: int) -> torch.Tensor:
@@ -28,10 +30,13 @@ def tcp_waypoints(waypoints: torch.Tensor, steps: int) -> torch.Tensor:
 
 
 def tcp_loss(out: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor], rl_latent: torch.Tensor | None = None,
-             feature_weight: float = FEATURE_WEIGHT) -> dict[str, torch.Tensor]:
+             feature_weight: float = FEATURE_WEIGHT, rl_value: torch.Tensor | None = None,
+             value_weight: float = VALUE_WEIGHT) -> dict[str, torch.Tensor]:
     """``waypoint`` (L1, metres), ``control`` (per action 0.5 x L1 of the Beta mean now, plus ``FUTURE_WEIGHT`` x the mean
     over the future steps), ``speed`` (L1, m/s, x ``SPEED_WEIGHT`` in ``total``), with ``rl_latent`` (B, D) the RL
-    expert's latent ``feature`` (MSE of the model's ``rl_latent`` head against it, x ``feature_weight``), and ``total``."""
+    expert's latent ``feature`` (MSE of the model's ``rl_latent`` head against it, x ``feature_weight``), with
+    ``rl_value`` (B,) the RL expert's value ``value`` (MSE of the model's ``rl_value`` head, x ``value_weight``), and
+    ``total``."""
     steps = out["waypoints"].shape[1]
     waypoint = (out["waypoints"].float() - tcp_waypoints(batch["waypoints"], steps)).abs().mean()
     actions = action_mean(out["beta"].float())  # (B, steps, 2)
@@ -46,4 +51,9 @@ def tcp_loss(out: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor],
             raise ValueError("an RL latent to distil needs the model's rl_latent head (TcpConfig.rl_latent_dim)")
         losses["feature"] = torch.nn.functional.mse_loss(out["rl_latent"].float(), rl_latent.float())
         losses["total"] = losses["total"] + feature_weight * losses["feature"]
+    if rl_value is not None:
+        if "rl_value" not in out:
+            raise ValueError("an RL value to distil needs the model's rl_value head (TcpConfig.rl_latent_dim)")
+        losses["value"] = torch.nn.functional.mse_loss(out["rl_value"].float(), rl_value.float().reshape(-1))
+        losses["total"] = losses["total"] + value_weight * losses["value"]
     return losses

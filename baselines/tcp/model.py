@@ -15,12 +15,13 @@
   step 0 is the action now, the others the actions 0.5 s apart after it.
 * **Speed head**: the current speed from the image feature alone (TCP's auxiliary task).
 
-* **RL latent head** (``rl_latent_dim`` > 0): a linear map of ``j`` onto the RL expert's
-  latent (its features extractor's output), which TCP's feature loss pulls it towards.
+* **RL heads** (``rl_latent_dim`` > 0): linear maps of ``j`` onto the RL expert's latent (its
+  features extractor's output) and onto its value, which TCP's feature and value losses pull
+  them towards.
 
 ``forward(rgb_front, speed, goal, command)`` -> ``waypoints`` (B, steps, 2), ``beta``,
-``speed`` (B,), ``features`` (B, hidden), and ``rl_latent`` (B, rl_latent_dim) with the
-head; ``action_mean(beta)`` is the actions in [-1, 1].
+``speed`` (B,), ``features`` (B, hidden), and with the RL heads ``rl_latent`` (B,
+rl_latent_dim) and ``rl_value`` (B,); ``action_mean(beta)`` is the actions in [-1, 1].
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ class TcpConfig:
     steps: int = 4
     """Waypoints of the trajectory branch (0.5 s apart) and control steps of the control branch."""
     rl_latent_dim: int = 0
-    """Width of the RL expert's latent that a linear head predicts from ``j`` (TCP's feature loss; 0: no head)."""
+    """Width of the RL expert's latent that a linear head predicts from ``j``, beside a head for its value (TCP's feature
+    and value losses; 0: no RL heads)."""
     brake_head: ClassVar[bool] = False
     """No brake classifier (the scene-log trainers ask)."""
 
@@ -145,6 +147,7 @@ class Tcp(nn.Module):
         self.beta_head = nn.Linear(hidden, 4)
         self.speed_head = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
         self.latent_head = nn.Linear(hidden, cfg.rl_latent_dim) if cfg.rl_latent_dim else None
+        self.value_head = nn.Linear(hidden, 1) if cfg.rl_latent_dim else None
 
     def forward(self, rgb_front: torch.Tensor, speed: torch.Tensor, goal: torch.Tensor, command: torch.Tensor) -> dict[str, torch.Tensor]:
         cfg = self.cfg
@@ -179,4 +182,5 @@ class Tcp(nn.Module):
                "features": j}
         if self.latent_head is not None:
             out["rl_latent"] = self.latent_head(j)
+            out["rl_value"] = self.value_head(j).squeeze(1)
         return out

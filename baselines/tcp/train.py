@@ -6,8 +6,9 @@ the expert's actions from that pose, which the logs do not hold: its waypoints l
 its actions would not) and ``speed_dropout`` 0 (the speed is the speed head's label); only
 expert drives (a log driven by another agent holds that agent's actions). Loss:
 ``baselines.tcp.losses.tcp_loss``; with ``rl_expert`` (a ``cat-gym train rl`` zip) also TCP's
-feature loss: the model's ``rl_latent`` head against the frozen RL expert's latent (its features
-extractor on its BEV and its state: the speed and the logged action of the tick before).
+feature and value losses: the model's ``rl_latent`` and ``rl_value`` heads against the frozen RL
+expert's latent (its features extractor) and value (its critic) on its BEV and its state (the
+speed and the logged action of the tick before).
 Validation: the loss terms, ADE / FDE of the 4 waypoints against the logged ones, and the L1 of
 the action now.
 """
@@ -44,6 +45,8 @@ class TcpTrainConfig(SceneLogTrainConfig):
     BEV rendered from the logs; None: no feature loss."""
     feature_weight: float = 0.05
     """Weight of the feature loss (TCP: 0.05)."""
+    value_weight: float = 0.001
+    """Weight of the value loss to the RL expert's value (TCP: 0.001)."""
 
     SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
         # TCP: 60 epochs, Adam 1e-4 halved at epoch 30, batch 32
@@ -58,6 +61,7 @@ class TcpTrainConfig(SceneLogTrainConfig):
         if self.model is not None and not isinstance(self.model, dict):
             raise ValueError(f"model must be a dict of tcp settings, got {self.model!r}")
         check_number("feature_weight", self.feature_weight, above=0.0)
+        check_number("value_weight", self.value_weight, above=0.0)
         if self.rl_expert is not None and not Path(self.rl_expert).is_file():
             raise ValueError(f"rl_expert: no RL expert zip at {self.rl_expert} (make one with `cat-gym train rl`)")
         if "rl_latent_dim" in (self.model or {}):
@@ -78,16 +82,17 @@ class TcpTask(TeacherTask):
 
     def __init__(self, cfg: TcpTrainConfig):
         cfg = cfg.resolved()  # (its checks first: a missing zip is a ValueError)
-        self.rl_features, self.rl_env_settings, self.rl_sha256 = None, None, None
+        self.rl_policy, self.rl_features, self.rl_env_settings, self.rl_sha256 = None, None, None, None
         if cfg.rl_expert is not None:
             from baselines.rl_expert.agent import load_rl_expert
             from cat_gym.benchmark.evaluate import file_sha256
 
             rl_model, meta = load_rl_expert(cfg.rl_expert)
-            self.rl_features = rl_model.policy.features_extractor.eval().requires_grad_(False)
+            self.rl_policy = rl_model.policy.eval().requires_grad_(False)
+            self.rl_features = self.rl_policy.features_extractor
             self.rl_env_settings, self.rl_sha256 = dict(meta["env_settings"]), file_sha256(cfg.rl_expert)
         super().__init__(cfg)
-        self.loss_names = ("total", "waypoint", "control", "speed") + (("feature",) if self.rl_features is not None else ())
+        self.loss_names = ("total", "waypoint", "control", "speed") + (("feature", "value") if self.rl_policy is not None else ())
 
     def build_model_config(self, cfg):
         return model_config(cfg, self.rl_features.features_dim if self.rl_features is not None else 0)
@@ -99,17 +104,24 @@ class TcpTask(TeacherTask):
             settings.update(observation="both", **self.rl_env_settings)
         return settings
 
-    def rl_latent(self, batch) -> Any:
-        """The frozen RL expert's latent of each sample (None without one)."""
-        if self.rl_features is None:
-            return None
+    def rl_targets(self, batch) -> tuple[Any, Any]:
+        """The frozen RL expert's latent (B, D) and value (B,) of each sample ((None, None) without one)."""
+        if self.rl_policy is None:
+            return None, None
         import torch
 
         from baselines.rl_expert.config import SPEED_SCALE_MPS
 
         state = torch.cat([batch["speed"].reshape(-1, 1).float() / SPEED_SCALE_MPS, batch["previous_action"].float()], 1)
-        with torch.no_grad(), torch.autocast("cpu", enabled=False):  # the target in fp32 under a bf16 run
-            return self.rl_features({"bev": batch["bev"], "state": state}).float()
+        obs = {"bev": batch["bev"], "state": state}
+        with torch.no_grad(), torch.autocast("cpu", enabled=False):  # the targets in fp32 under a bf16 run
+            return self.rl_features(obs).float(), self.rl_policy.predict_values(obs).reshape(-1).float()
+
+    def _loss(self, out, batch):
+        from baselines.tcp.losses import tcp_loss
+
+        latent, value = self.rl_targets(batch)
+        return tcp_loss(out, batch, latent, self.cfg.feature_weight, value, self.cfg.value_weight)
 
     def datasets(self):
         train, val, data = super().datasets()
@@ -135,17 +147,15 @@ class TcpTask(TeacherTask):
         return model(batch["rgb_front"], batch["speed"], batch["goal"], batch["command"])
 
     def loss(self, model, batch, epoch: float):
-        from baselines.tcp.losses import tcp_loss
-
-        return tcp_loss(self.forward(model, batch), batch, self.rl_latent(batch), self.cfg.feature_weight)
+        return self._loss(self.forward(model, batch), batch)
 
     def validation_sums(self, model, batch) -> tuple[dict[str, float], int]:
-        from baselines.tcp.losses import tcp_loss, tcp_waypoints
+        from baselines.tcp.losses import tcp_waypoints
         from baselines.tcp.model import action_mean
         from cat_gym.benchmark.open_loop import displacement_errors
 
         out = self.forward(model, batch)
-        losses = tcp_loss(out, batch, self.rl_latent(batch), self.cfg.feature_weight)
+        losses = self._loss(out, batch)
         n = int(batch["command"].shape[0])
         ade, fde = displacement_errors(out["waypoints"].float(), tcp_waypoints(batch["waypoints"], self.model_cfg.steps))
         action_l1 = (action_mean(out["beta"].float())[:, 0] - batch["action"]).abs().mean(1)
