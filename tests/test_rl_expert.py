@@ -303,3 +303,17 @@ def test_every_sb3_path_sees_the_same_bev():
         torch.testing.assert_close(dist.log_prob(actions), log_prob)
         torch.testing.assert_close(model.policy.predict_values(tensors), values)
     env.close()
+
+
+def test_the_shipped_rl_expert_drives_quick_routes_above_its_floor(tmp_path):
+    """policies/checkpoints/rl_expert_cpu.zip (results/rl_expert/README.md), loaded with PPO.load, on quick routes 0 (Town02)
+    and 3 (Town05): when shipped it drove all four quick routes at DS 100; the floor is 80 on each."""
+    from baselines.rl_expert.agent import SHIPPED_CHECKPOINT, load_rl_expert
+    from cat_gym.benchmark.evaluate import EvalConfig, evaluate
+
+    model, meta = load_rl_expert(SHIPPED_CHECKPOINT)
+    assert meta["preset"] == "cpu" and model.num_timesteps >= 1_000_000
+    results = evaluate(EvalConfig(agent="rl_expert", suite="quick", routes=[0, 3], out=str(tmp_path / "ev")), progress=False)
+    assert results["provenance"]["checkpoint"] == "rl_expert_cpu.zip"
+    for record in results["routes"]:
+        assert record["status"] == "completed" and record["ds"] >= 80.0, record
