@@ -114,8 +114,13 @@ class TcpTask(TeacherTask):
 
         state = torch.cat([batch["speed"].reshape(-1, 1).float() / SPEED_SCALE_MPS, batch["previous_action"].float()], 1)
         obs = {"bev": batch["bev"], "state": state}
+        policy = self.rl_policy
         with torch.no_grad(), torch.autocast("cpu", enabled=False):  # the targets in fp32 under a bf16 run
-            return self.rl_features(obs).float(), self.rl_policy.predict_values(obs).reshape(-1).float()
+            latent = self.rl_features(obs)
+            # the critic on the same latent (SB3's predict_values would run the features extractor again)
+            critic_input = latent if policy.share_features_extractor else policy.vf_features_extractor(obs)
+            value = policy.value_net(policy.mlp_extractor.forward_critic(critic_input))
+            return latent.float(), value.reshape(-1).float()
 
     def _loss(self, out, batch):
         from baselines.tcp.losses import tcp_loss
