@@ -127,8 +127,8 @@ def test_the_recorded_command_repeats_routes_and_agent_arguments():
     assert words[:2] == ["cat-gym", "evaluate"] and words[words.index("--routes") + 1] == "0,6"
     assert json.loads(words[words.index("--agent-kwargs") + 1]) == {"controller": {"aim_index": 2}}
     assert "--routes" not in eval_command(EvalConfig()) and "--agent-kwargs" not in eval_command(EvalConfig())
-    many = EvalConfig(routes=[7, 0, 1, 2, 3, 10, 11, 5])
-    assert shlex.split(eval_command(many))[shlex.split(eval_command(many)).index("--routes") + 1] == "7,0:4,10:12,5"
+    words = shlex.split(eval_command(EvalConfig(routes=[7, 0, 1, 2, 3, 10, 11, 5])))
+    assert words[words.index("--routes") + 1] == "7,0:4,10:12,5"
 
 
 @pytest.mark.parametrize("routes", [[0], [0, 3, 5, 6, 7, 8], [9, 8, 7], [4, 5, 4, 5], list(range(40))])
