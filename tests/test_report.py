@@ -41,6 +41,15 @@ def test_the_page_holds_every_table_figure_and_command(page):
     assert "http" not in text  # everything lies beside the page
 
 
+def test_without_a_run_the_rl_curve_is_the_shipped_one(tmp_path):
+    from cat_gym.benchmark.report import RL_CURVE, figure_rl_curve
+
+    caption = figure_rl_curve(tmp_path / "curve.png", tmp_path / "no_run")
+    shipped = json.loads(RL_CURVE.read_text())
+    assert caption.endswith("results/rl_expert/curve.json).") and shipped["commands"][0] in caption
+    assert (tmp_path / "curve.png").stat().st_size > 5000
+
+
 def test_an_agent_is_filmed_and_one_without_its_checkpoint_is_left_out(tmp_path, monkeypatch):
     from cat_gym.benchmark.report import film_agent
 

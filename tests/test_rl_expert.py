@@ -208,8 +208,12 @@ def test_train_resume_and_drive(tmp_path, monkeypatch):
         train_rl(RLTrainConfig(steps=192, **{**grown, "gamma": 0.9}), progress=False)
     with pytest.raises(ValueError, match="128 steps already"):
         train_rl(RLTrainConfig(steps=128, **grown), progress=False)
-    summary = train_rl(RLTrainConfig(steps=192, **grown), progress=False)
+    # the update's step sizes may change from the zip's (a fine-tune); they are what the new run trains and saves with
+    summary = train_rl(RLTrainConfig(steps=192, **{**grown, "lr": 1e-4, "epochs": 2, "ent_coef": 0.005}), progress=False)
     assert summary["steps"] == 192 and [c["steps"] for c in summary["curve"]] == [130, 192]
+    model, _ = load_rl_expert(tmp_path / "grown" / "last.zip")
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-4) and model.lr_schedule(1.0) == pytest.approx(1e-4)
+    assert model.n_epochs == 2 and model.ent_coef == 0.005
     agent = RLExpertAgent(checkpoint=str(slim))
     results = evaluate(EvalConfig(agent="rl_expert", suite="quick", routes=[0], checkpoint=str(slim), out=str(tmp_path / "ev")),
                        progress=False)

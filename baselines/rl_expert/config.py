@@ -105,11 +105,15 @@ class RLTrainConfig(PresetConfig):
     """Start over even if out holds a run."""
     init: str | None = None
     """A `cat-gym train rl` zip (a run's or the shipped export) that a new run starts from: its weights and step
-    count, Adam afresh; its settings must be this run's, the run-only fields aside."""
+    count, Adam afresh; its settings must be this run's, the run-only fields and the update's step sizes (lr,
+    ent_coef, clip_range, epochs, target_kl) aside."""
 
     SCHEDULE_PRESETS: ClassVar[dict[str, dict[str, Any]]] = RL_SCHEDULE_PRESETS
     RUN_ONLY: ClassVar[tuple[str, ...]] = ("out", "steps", "val_every", "val_routes_per_town", "workers", "threads", "fresh", "init")
     """Fields a resumed run may change."""
+    INIT_TUNABLE: ClassVar[tuple[str, ...]] = ("lr", "ent_coef", "clip_range", "epochs", "target_kl")
+    """Fields a new run from ``init`` may change besides ``RUN_ONLY``: how far each update moves the policy,
+    not what the network, the envs or the returns are (a lower learning rate to fine-tune, say)."""
 
     def check(self) -> None:
         from cat_gym.envs.settings import TRAFFIC_LEVELS

@@ -14,8 +14,9 @@
 * Resume: rerunning the same command continues from ``last.zip`` (PPO's step count, weights
   and optimiser; the rollout in progress is collected again), to ``cfg.steps`` in total.
 * Init: a new run with ``cfg.init`` starts from that zip's weights and step count (Adam
-  afresh); its settings must be the zip's, and its curve starts with a validation of
-  the zip's weights when their step count falls on ``cfg.val_every``.
+  afresh); its settings must be the zip's but for ``INIT_TUNABLE`` (the update's step
+  sizes), and its curve starts with a validation of the zip's weights when their step
+  count falls on ``cfg.val_every``.
 * Validation: every ``cfg.val_every`` steps ``cat-gym evaluate --agent rl_expert`` drives the
   held-out train routes (``val_positions``) with the leaderboard's rules (no RL endings).
 """
@@ -112,8 +113,10 @@ def validate(cfg: RLTrainConfig, checkpoint: Path, out: Path) -> dict:
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 
-def plot_curve(curve: list[dict], path: Path) -> None:
-    """DS, RC and IS of the validations against environment steps, as a PNG."""
+def plot_curve(curve: list[dict], path: Path, selection: list[dict] | None = None) -> None:
+    """DS, RC and IS of the validations against environment steps, as a PNG; with ``selection``
+    (``{"steps", "ds"}`` per checkpoint evaluated on ``town0205``, as ``results/rl_expert/curve.json``
+    holds them) their DS too."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,8 +127,10 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     ax.plot(steps, [c["ds"] for c in curve], "o-", label="DS")
     ax.plot(steps, [c["rc"] for c in curve], "s--", label="RC", alpha=0.6)
     ax.plot(steps, [100 * c["is"] for c in curve], "^:", label="IS x 100", alpha=0.6)
+    if selection:
+        ax.plot([c["steps"] / 1e6 for c in selection], [c["ds"] for c in selection], "D-", color="black", label="DS on town0205")
     ax.set_xlabel("environment steps (millions)")
-    ax.set_ylabel("held-out train routes")
+    ax.set_ylabel("held-out train routes" + (" / town0205" if selection else ""))
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
@@ -217,7 +222,7 @@ def _positions(cfg: RLTrainConfig) -> list[int]:
 
 def check_init(cfg: RLTrainConfig) -> None:
     """Raise ValueError unless ``cfg.init`` is a ``cat-gym train rl`` zip trained with ``cfg``'s settings (run-only
-    fields aside): a run continues a network and a PPO schedule, it does not change them."""
+    fields and ``INIT_TUNABLE`` aside): a run continues a network, its envs and its returns, it does not change them."""
     from baselines.rl_expert.agent import load_rl_expert
 
     model, meta = load_rl_expert(cfg.init)
@@ -226,10 +231,22 @@ def check_init(cfg: RLTrainConfig) -> None:
     known = {f.name for f in fields(RLTrainConfig)}
     previous = RLTrainConfig(**{k: v for k, v in meta.get("config", {}).items() if k in known}).resolved()
     ours, theirs = cfg.identity(), previous.identity()
-    differ = sorted(k for k in ours if json.dumps(ours[k]) != json.dumps(theirs[k]))
+    differ = sorted(k for k in ours if k not in RLTrainConfig.INIT_TUNABLE and json.dumps(ours[k]) != json.dumps(theirs[k]))
     if differ:
         raise ValueError(f"--init {cfg.init} was trained with other settings: "
                          + ", ".join(f"{k} {theirs[k]!r} (here {ours[k]!r})" for k in differ))
+
+
+def set_step_sizes(model, cfg: RLTrainConfig) -> None:
+    """Give a loaded PPO the ``INIT_TUNABLE`` settings of a resolved config (SB3 keeps the zip's otherwise)."""
+    from stable_baselines3.common.utils import FloatSchedule
+
+    model.learning_rate = cfg.lr
+    model._setup_lr_schedule()
+    model.ent_coef = cfg.ent_coef
+    model.clip_range = FloatSchedule(cfg.clip_range)
+    model.n_epochs = cfg.epochs
+    model.target_kl = cfg.target_kl
 
 
 def train_command(cfg: RLTrainConfig) -> str:
@@ -273,9 +290,10 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
                 from baselines.rl_expert.exploration import RoachPPO as algorithm
             model = algorithm.load(str(last if resume else cfg.init), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
             model.cat_gym["config"] = asdict(cfg)
-            if not resume:  # a new run from --init: Adam afresh, whether the zip holds its moments (a run's) or not (an export)
+            if not resume:  # a new run from --init: its step sizes, Adam afresh (whether the zip holds its moments or not)
+                set_step_sizes(model, cfg)
                 policy = model.policy
-                policy.optimizer = type(policy.optimizer)(policy.parameters(), **policy.optimizer.defaults)
+                policy.optimizer = type(policy.optimizer)(policy.parameters(), **{**policy.optimizer.defaults, "lr": cfg.lr})
         else:
             model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
         steps0 = int(model.num_timesteps)

@@ -19,9 +19,11 @@ from pathlib import Path
 from typing import Any
 
 from cat_gym.benchmark import paper
-from cat_gym.files import shown_path
+from cat_gym.files import PROJECT_ROOT, shown_path
 
 FIGURES = "figures"
+RL_CURVE = PROJECT_ROOT / "results" / "rl_expert" / "curve.json"
+"""The shipped RL expert's learning curve, with its choice on ``town0205`` (``results/rl_expert/README.md``)."""
 
 
 @dataclass
@@ -30,7 +32,8 @@ class ReportConfig:
     video: bool = True
     """Film each agent of ``FILMED_AGENTS`` that has a checkpoint on one ``quick`` route (about 20 s each)."""
     rl_run: str = "runs/rl_expert"
-    """A ``cat-gym train rl`` run whose ``curve.json`` is plotted (skipped when absent)."""
+    """A ``cat-gym train rl`` run whose ``curve.json`` is plotted; without one, the shipped expert's
+    curve (``RL_CURVE``) is."""
     train_runs: str = "runs/teacher_full,runs/teacher_dagger1"
     """Runs of the one trainer (comma separated) whose ``history.json`` is plotted (absent ones skipped)."""
 
@@ -272,6 +275,22 @@ window.addEventListener("load", function () {{
 """
 
 
+def figure_rl_curve(path: Path, run: Path) -> str | None:
+    """The RL expert's learning curve from ``run/curve.json`` (a ``cat-gym train rl`` run), or from
+    ``RL_CURVE`` when the run has none (a fresh clone); returns the caption, or None without either."""
+    curve_path = run / "curve.json"
+    if not curve_path.is_file():
+        curve_path = RL_CURVE
+    if not curve_path.is_file():
+        return None
+    from baselines.rl_expert.train import plot_curve
+
+    curve = json.loads(curve_path.read_text())
+    plot_curve(curve["curve"], path, curve.get("town0205"))
+    commands = "; ".join(curve["commands"]) if "commands" in curve else curve["command"]
+    return f"The RL expert's validation DS, RC and IS against environment steps ({commands}; {shown_path(curve_path)})."
+
+
 def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     """Write ``cfg.out/index.html`` and its figures and videos; returns the page's path."""
     out = Path(cfg.out)
@@ -286,14 +305,9 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     bars = figure_ds_bars(figures / "ds_bars.png")
     if bars:
         captions.append((f"{FIGURES}/ds_bars.png", bars))
-    curve_path = Path(cfg.rl_run) / "curve.json"
-    if curve_path.is_file():
-        from baselines.rl_expert.train import plot_curve
-
-        curve = json.loads(curve_path.read_text())
-        plot_curve(curve["curve"], figures / "rl_expert_curve.png")
-        captions.append((f"{FIGURES}/rl_expert_curve.png", f"The RL expert's validation DS, RC and IS against environment steps "
-                                                            f"({curve['command']}; {curve_path})."))
+    rl_curve = figure_rl_curve(figures / "rl_expert_curve.png", Path(cfg.rl_run))
+    if rl_curve:
+        captions.append((f"{FIGURES}/rl_expert_curve.png", rl_curve))
     runs = {Path(r).name: Path(r) for r in cfg.train_runs.split(",") if r.strip()}
     curves = figure_training_curves(figures / "training_curves.png", runs)
     if curves:
