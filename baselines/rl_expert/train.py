@@ -237,16 +237,15 @@ def check_init(cfg: RLTrainConfig) -> None:
                          + ", ".join(f"{k} {theirs[k]!r} (here {ours[k]!r})" for k in differ))
 
 
-def set_step_sizes(model, cfg: RLTrainConfig) -> None:
-    """Give a loaded PPO the ``INIT_TUNABLE`` settings of a resolved config (SB3 keeps the zip's otherwise)."""
-    from stable_baselines3.common.utils import FloatSchedule
+_PPO_NAMES = {"lr": "learning_rate", "epochs": "n_epochs"}
+"""``ppo_kwargs`` names of the ``INIT_TUNABLE`` fields that PPO calls otherwise."""
 
-    model.learning_rate = cfg.lr
-    model._setup_lr_schedule()
-    model.ent_coef = cfg.ent_coef
-    model.clip_range = FloatSchedule(cfg.clip_range)
-    model.n_epochs = cfg.epochs
-    model.target_kl = cfg.target_kl
+
+def step_size_kwargs(cfg: RLTrainConfig) -> dict[str, Any]:
+    """The ``ppo_kwargs`` of a resolved config's ``INIT_TUNABLE`` fields: given to ``PPO.load``, which sets them
+    before it builds its schedules and optimiser (SB3 keeps the zip's otherwise)."""
+    kwargs = ppo_kwargs(cfg)
+    return {name: kwargs[name] for name in (_PPO_NAMES.get(f, f) for f in RLTrainConfig.INIT_TUNABLE)}
 
 
 def train_command(cfg: RLTrainConfig) -> str:
@@ -288,12 +287,13 @@ def train_rl(cfg: RLTrainConfig, progress: bool = True) -> dict:
             algorithm = PPO
             if cfg.exploration_coef > 0:
                 from baselines.rl_expert.exploration import RoachPPO as algorithm
-            model = algorithm.load(str(last if resume else cfg.init), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"))
+            # the run's step sizes (a resume's are the zip's: its identity matched; an --init may change them)
+            model = algorithm.load(str(last if resume else cfg.init), env=env, device="cpu", tensorboard_log=str(out / "tensorboard"),
+                                   **step_size_kwargs(cfg))
             model.cat_gym["config"] = asdict(cfg)
-            if not resume:  # a new run from --init: its step sizes, Adam afresh (whether the zip holds its moments or not)
-                set_step_sizes(model, cfg)
+            if not resume:  # a new run from --init: Adam afresh, whether the zip holds its moments (a run's) or not (an export)
                 policy = model.policy
-                policy.optimizer = type(policy.optimizer)(policy.parameters(), **{**policy.optimizer.defaults, "lr": cfg.lr})
+                policy.optimizer = type(policy.optimizer)(policy.parameters(), **policy.optimizer.defaults)
         else:
             model = new_model(cfg, env, tensorboard_log=str(out / "tensorboard"))
         steps0 = int(model.num_timesteps)
